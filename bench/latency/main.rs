@@ -61,8 +61,10 @@ impl LoadKind {
 /// Sizes of the runs.
 #[derive(Debug, Clone)]
 pub struct Plan {
-    /// Ticks (and cyclictest loops) per wake-up latency run at 1 ms.
+    /// Ticks (and cyclictest loops) per wake-up latency round at 1 ms.
     pub wake_ticks: u64,
+    /// Rounds per 1 ms wake-up setting (each: one daemon run and one cyclictest run).
+    pub wake_rounds: u32,
     /// Ticks per run at the production period of 1 s.
     pub slow_ticks: u64,
     /// Round trips per round-trip run.
@@ -112,7 +114,7 @@ pub struct WakeResult {
     pub daemon_ticks: u64,
     /// The daemon's latency in its first status snapshot, right after start-up.
     pub daemon_startup: Summary,
-    /// Which repetition of the same setting this is (1 = first).
+    /// Which round of its setting this is (1 = first; the 1 s runs have one round).
     pub repeat: u32,
     /// Its execution time, ns.
     pub daemon_exec: Summary,
@@ -244,7 +246,8 @@ fn main() {
         })
     });
     let plan = Plan {
-        wake_ticks: if quick { 1500 } else { 15_000 },
+        wake_ticks: if quick { 1000 } else { 3000 },
+        wake_rounds: if quick { 2 } else { 5 },
         slow_ticks: if quick { 3 } else { 30 },
         rtt_rounds: if quick { 1000 } else { 10_000 },
         scale_seconds: if quick { 2 } else { 10 },
@@ -311,44 +314,31 @@ fn run(plan: Plan, core: Option<String>, no_alloc: Option<String>) -> Result<Res
         no_alloc,
     };
     if plan.has("wake") {
-        let mut i = 0;
+        // Each 1 ms setting runs as `wake_rounds` short rounds, the daemon and cyclictest one
+        // after the other, alternating which goes first (D C, C D, D C, ...). On a shared machine
+        // the background changes from minute to minute; short interleaved rounds expose both sides
+        // to the same background, and the spread of the per-round ratios shows how far one run
+        // can be trusted.
+        let mut settings: Vec<(u8, LoadKind, bool)> = Vec::new();
         for load in [LoadKind::Idle, LoadKind::OtherCpu, LoadKind::SameCpu] {
             for priority in [0, FIFO_PRIORITY] {
-                progress(&format!(
-                    "wake-up latency at 1 ms, priority {priority}, {}",
-                    load.name()
-                ));
-                r.wake
-                    .push(wake(dir.path(), &plan, priority, load, false, i % 2 == 0)?);
-                i += 1;
+                settings.push((priority, load, false));
             }
         }
-        // The idle pairs once more, to show how much a ratio moves between two runs of the same
-        // setting on this (shared) machine.
-        for priority in [0, FIFO_PRIORITY] {
-            progress(&format!(
-                "wake-up latency at 1 ms, priority {priority}, other CPU idle, again"
-            ));
-            let mut w = wake(
-                dir.path(),
-                &plan,
-                priority,
-                LoadKind::Idle,
-                false,
-                priority != 0,
-            )?;
-            w.repeat = 2;
-            r.wake.push(w);
+        settings.push((FIFO_PRIORITY, LoadKind::Idle, true));
+        for (priority, load, pm_qos) in settings {
+            for round in 1..=plan.wake_rounds {
+                progress(&format!(
+                    "wake-up latency at 1 ms, priority {priority}, {}{}, round {round}/{}",
+                    load.name(),
+                    if pm_qos { ", PM QoS 0" } else { "" },
+                    plan.wake_rounds
+                ));
+                let mut w = wake(dir.path(), &plan, priority, load, pm_qos, round % 2 == 1)?;
+                w.repeat = round;
+                r.wake.push(w);
+            }
         }
-        progress("wake-up latency at 1 ms, SCHED_FIFO, PM QoS 0");
-        r.wake.push(wake(
-            dir.path(),
-            &plan,
-            FIFO_PRIORITY,
-            LoadKind::Idle,
-            true,
-            true,
-        )?);
     }
     if plan.has("slow") {
         for priority in [0, FIFO_PRIORITY] {

@@ -95,9 +95,10 @@ fn verdict_limit(v: f64, limit: f64, unit: &str) -> String {
     }
 }
 
-fn wake_name(w: &WakeResult) -> String {
+/// The setting of a wake-up run, without its round.
+fn setting_name(w: &WakeResult) -> String {
     format!(
-        "{}, {}, {}{}{}",
+        "{}, {}, {}{}",
         period(w.period_ms),
         policy(w.priority),
         if w.concurrent {
@@ -110,12 +111,67 @@ fn wake_name(w: &WakeResult) -> String {
         } else {
             ""
         },
-        if w.repeat > 1 {
-            format!(" (run {})", w.repeat)
-        } else {
-            String::new()
-        }
     )
+}
+
+/// The setting of a wake-up run with its round, where the setting ran in rounds.
+fn wake_name(w: &WakeResult) -> String {
+    if w.concurrent {
+        setting_name(w)
+    } else {
+        format!("{}, round {}", setting_name(w), w.repeat)
+    }
+}
+
+/// The wake-up runs grouped by setting, in the order they ran.
+fn settings(r: &Results) -> Vec<(String, Vec<&WakeResult>)> {
+    let mut out: Vec<(String, Vec<&WakeResult>)> = Vec::new();
+    for w in &r.wake {
+        let name = setting_name(w);
+        match out.iter_mut().find(|(n, _)| *n == name) {
+            Some((_, v)) => v.push(w),
+            None => out.push((name, vec![w])),
+        }
+    }
+    out
+}
+
+/// Median of `v` (the mean of the middle two for an even count); NaN if empty.
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+/// Per-percentile median over the rounds (count: their sum). Not the percentile of the pooled
+/// samples: the daemon's status gives percentiles, not its histogram.
+fn median_summary<'a>(ws: &[&'a WakeResult], f: impl Fn(&'a WakeResult) -> &'a Summary) -> Summary {
+    let field = |g: &dyn Fn(&Summary) -> u64| {
+        median(ws.iter().map(|w| g(f(w)) as f64).collect()).round() as u64
+    };
+    Summary {
+        count: ws.iter().map(|w| f(w).count).sum(),
+        min_ns: field(&|s| s.min_ns),
+        avg_ns: median(ws.iter().map(|w| f(w).avg_ns).collect()),
+        p50_ns: field(&|s| s.p50_ns),
+        p99_ns: field(&|s| s.p99_ns),
+        p999_ns: field(&|s| s.p999_ns),
+        max_ns: field(&|s| s.max_ns),
+    }
+}
+
+/// Per-round p99 ratios stictiond / cyclictest of one setting.
+fn p99_ratios(ws: &[&WakeResult]) -> Vec<f64> {
+    ws.iter()
+        .map(|w| ratio(w.daemon.latency.p99_ns, w.cyc.latency.p99_ns))
+        .collect()
 }
 
 /// The whole generated section.
@@ -187,14 +243,27 @@ fn targets(s: &mut String, r: &Results) {
     let _ = writeln!(s, "### Targets, side by side\n");
     let _ = writeln!(s, "| target | measured | reference (same run) | verdict |");
     let _ = writeln!(s, "|---|---:|---:|---|");
-    for w in &r.wake {
-        let q = ratio(w.daemon.latency.p99_ns, w.cyc.latency.p99_ns);
+    for (name, ws) in settings(r) {
+        let qs = p99_ratios(&ws);
+        let q = median(qs.clone());
+        let (lo, hi) = qs
+            .iter()
+            .fold((f64::INFINITY, 0.0f64), |(a, b), &x| (a.min(x), b.max(x)));
+        let d = median(ws.iter().map(|w| w.daemon.latency.p99_ns as f64).collect());
+        let c = median(ws.iter().map(|w| w.cyc.latency.p99_ns as f64).collect());
+        let spread = if ws.len() > 1 {
+            format!(
+                "; median of {} round ratios, which ran {lo:.2}–{hi:.2}×",
+                ws.len()
+            )
+        } else {
+            String::new()
+        };
         let _ = writeln!(
             s,
-            "| wake-up p99 ≤ 1.2× cyclictest p99: {} | {} µs | {} µs | {} |",
-            wake_name(w),
-            us(w.daemon.latency.p99_ns),
-            us(w.cyc.latency.p99_ns),
+            "| wake-up p99 ≤ 1.2× cyclictest p99: {name} | {} µs | {} µs | {}{spread} |",
+            us(d as u64),
+            us(c as u64),
             verdict_ratio(q, 1.2)
         );
     }
@@ -282,63 +351,109 @@ fn wake_section(s: &mut String, r: &Results) {
          every wake-up's latency in ns (`-v -N`) recorded into the same HDR histogram type, so both \
          percentiles come from the same code. Overruns: the daemon's count of ticks that ended after \
          the next deadline (missed periods in parentheses); for cyclictest, wake-ups later than one \
-         period. The daemon and cyclictest run one after the other (alternating which goes first), \
-         except at 1 s, where both run at once half a period apart. \"Start-up\" is the daemon's \
-         first status snapshot, taken as soon as it is ready: how many ticks it held and their \
-         largest latency, which is also the run's maximum when the worst wake-up was at start-up. \
-         The two idle settings run twice (\"run 2\"), to show how far a ratio moves between two runs \
-         of the same setting on this machine.\n",
+         period.\n\n\
+         **Rounds.** Each 1 ms setting runs as {} rounds of {} ticks; a round is one daemon run and \
+         one cyclictest run, one after the other, and which goes first alternates from round to round \
+         (D C, C D, D C, …). The background load on this shared machine changes from minute to \
+         minute; short interleaved rounds expose both sides to the same background, and the spread of \
+         the per-round ratios shows how far a single run could be trusted. The first table gives, per \
+         setting, the median over the rounds of each percentile (not the percentile of the pooled \
+         samples: the daemon's status reports percentiles, not its histogram); the targets table uses \
+         the median of the per-round p99 ratios. At 1 s both run at once, half a period apart, in one \
+         round.\n",
+        r.plan.wake_ticks,
+        r.plan.wake_rounds,
         r.plan.wake_ticks
     );
     let _ = writeln!(
         s,
-        "| run | source | count | min | p50 | p99 | p99.9 | max | overruns | CPU busy % (CPU0 / CPU1) | load | start-up: count, max |"
+        "| setting | source | count | min | p50 | p99 | p99.9 | max | overruns (sum) |"
+    );
+    let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    for (name, ws) in settings(r) {
+        let d = median_summary(&ws, |w| &w.daemon.latency);
+        let c = median_summary(&ws, |w| &w.cyc.latency);
+        let _ = writeln!(
+            s,
+            "| {name} | stictiond | {} | {} ({}) |",
+            stats_cells(&d),
+            ws.iter().map(|w| w.daemon.overruns).sum::<u64>(),
+            ws.iter().map(|w| w.daemon.missed).sum::<u64>()
+        );
+        let _ = writeln!(
+            s,
+            "| | cyclictest | {} | {} |",
+            stats_cells(&c),
+            ws.iter().map(|w| w.cyc.overruns).sum::<u64>()
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nRatio stictiond / cyclictest of those medians, per percentile, and the per-round p99 \
+         ratios:\n"
     );
     let _ = writeln!(
         s,
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---|"
+        "| setting | min | p50 | p99 | p99.9 | max | p99 ratio of each round (median) |"
     );
-    for w in &r.wake {
+    let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---|");
+    for (name, ws) in settings(r) {
+        let a = median_summary(&ws, |w| &w.daemon.latency);
+        let b = median_summary(&ws, |w| &w.cyc.latency);
+        let qs = p99_ratios(&ws);
         let _ = writeln!(
             s,
-            "| {} | stictiond | {} | {} ({}) | {} | {:.2} | {}, {}{} |",
-            wake_name(w),
-            stats_cells(&w.daemon.latency),
-            w.daemon.overruns,
-            w.daemon.missed,
-            w.daemon.cpu.short(),
-            w.daemon.load1,
-            w.daemon_startup.count,
-            us(w.daemon_startup.max_ns),
-            if w.daemon_startup.max_ns == w.daemon.latency.max_ns {
-                " (the run's max)"
-            } else {
-                ""
-            }
-        );
-        let _ = writeln!(
-            s,
-            "| | cyclictest | {} | {} | {} | {:.2} | |",
-            stats_cells(&w.cyc.latency),
-            w.cyc.overruns,
-            w.cyc.cpu.short(),
-            w.cyc.load1
-        );
-    }
-    let _ = writeln!(s, "\nRatio stictiond / cyclictest, per percentile:\n");
-    let _ = writeln!(s, "| run | min | p50 | p99 | p99.9 | max |");
-    let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|");
-    for w in &r.wake {
-        let (a, b) = (&w.daemon.latency, &w.cyc.latency);
-        let _ = writeln!(
-            s,
-            "| {} | {:.2}× | {:.2}× | **{:.2}×** | {:.2}× | {:.2}× |",
-            wake_name(w),
+            "| {name} | {:.2}× | {:.2}× | {:.2}× | {:.2}× | {:.2}× | {} (**{:.2}×**) |",
             ratio(a.min_ns, b.min_ns),
             ratio(a.p50_ns, b.p50_ns),
             ratio(a.p99_ns, b.p99_ns),
             ratio(a.p999_ns, b.p999_ns),
-            ratio(a.max_ns, b.max_ns)
+            ratio(a.max_ns, b.max_ns),
+            qs.iter()
+                .map(|q| format!("{q:.2}"))
+                .collect::<Vec<_>>()
+                .join(", "),
+            median(qs.clone())
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nEvery round, in µs (D = stictiond, C = cyclictest; CPU busy % is CPU0 / CPU1 over that \
+         side's run, all processes):\n"
+    );
+    let _ = writeln!(
+        s,
+        "| round | D p50 | D p99 | D max | D overruns | C p50 | C p99 | C max | C overruns | p99 D/C | CPU busy D; C | load | D start-up: count, max |"
+    );
+    let _ = writeln!(
+        s,
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---|"
+    );
+    for w in &r.wake {
+        let (d, c) = (&w.daemon.latency, &w.cyc.latency);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.2}× | {}; {} | {:.2} | {}, {}{} |",
+            wake_name(w),
+            us(d.p50_ns),
+            us(d.p99_ns),
+            us(d.max_ns),
+            w.daemon.overruns,
+            us(c.p50_ns),
+            us(c.p99_ns),
+            us(c.max_ns),
+            w.cyc.overruns,
+            ratio(d.p99_ns, c.p99_ns),
+            w.daemon.cpu.short(),
+            w.cyc.cpu.short(),
+            w.daemon.load1,
+            w.daemon_startup.count,
+            us(w.daemon_startup.max_ns),
+            if w.daemon_startup.max_ns == d.max_ns {
+                " (the run's max)"
+            } else {
+                ""
+            }
         );
     }
     let _ = writeln!(
@@ -347,15 +462,12 @@ fn wake_section(s: &mut String, r: &Results) {
          largest value.\n",
         r.plan.slow_ticks
     );
-    if let Some(w) = r.wake.first() {
+    if let Some(w) = r.wake.last() {
         let _ = writeln!(
             s,
             "What the daemon reported about its real-time settings (last run: {}): {}.\n",
-            wake_name(r.wake.last().unwrap_or(w)),
-            r.wake
-                .last()
-                .unwrap_or(w)
-                .realtime
+            wake_name(w),
+            w.realtime
                 .iter()
                 .map(|x| format!("`{x}`"))
                 .collect::<Vec<_>>()
@@ -380,12 +492,16 @@ fn exec_rtt_section(s: &mut String, r: &Results) {
         "| where it was measured | count | min | p50 | p99 | p99.9 | max |"
     );
     let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|");
-    for w in &r.wake {
+    for (name, ws) in settings(r) {
         let _ = writeln!(
             s,
-            "| tick mode, 1 loop, no plant: {} | {} |",
-            wake_name(w),
-            stats_cells(&w.daemon_exec)
+            "| tick mode, 1 loop, no plant: {name}{} | {} |",
+            if ws.len() > 1 {
+                format!(" (median of {} rounds)", ws.len())
+            } else {
+                String::new()
+            },
+            stats_cells(&median_summary(&ws, |w| &w.daemon_exec))
         );
     }
     for x in &r.rtt {
@@ -663,7 +779,7 @@ fn commands_section(s: &mut String, r: &Results) {
         let _ = writeln!(
             s,
             "* {}: daemon `{}`; `{}`",
-            wake_name(w),
+            setting_name(w),
             w.opts.short(),
             w.cyc_command
         );
