@@ -12,21 +12,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-const TICK_10MS: &str = "tick_period_ms = 10\nstale_ticks = 5\nsummary_interval_s = 0";
 /// Event trigger: each OP write is answered at once; 100 ms deadline ticks keep the heartbeat going.
 const EVENT: &str =
     "tick_period_ms = 100\ntrigger = \"event\"\nstale_ticks = 100\nsummary_interval_s = 0";
-const SINUS: &str = "{ method = \"sinusoid\", amplitude = 2.0, omega = 1.0 }";
-const KNOCKER: &str =
-    "{ method = \"knocker\", amplitude = 2.5, pulse_width = 2, pulse_interval = 5 }";
-
-fn one_loop(method: &str) -> String {
-    format!("[[loop]]\nid = 1\nname = \"FIC1\"\ncompensator = {method}\n")
-}
-
-fn loop0(s: &Value) -> &Value {
-    &s["loops"][0]
-}
 
 /// A TCP port that was free a moment ago.
 fn free_port() -> u16 {
@@ -416,20 +404,12 @@ fn a_dcs_that_stops_writing_makes_the_loop_stale_like_a_dead_plant() {
     });
     let stale_before = loop0(&s)["stale_events"].as_u64().unwrap();
     assert!(dcs.wait(), "the DCS script failed:\n{}", dcs.output());
-    let stopped = Instant::now();
-    let s = rig.wait_status(
+    let s = rig.expect_stale(
         &dcfg,
-        Duration::from_secs(5),
         "stale after the DCS stopped",
-        |s| loop0(s)["quality"] == "stale_input",
+        Instant::now(),
+        stale_before,
     );
-    assert!(stopped.elapsed() < Duration::from_secs(3));
-    assert_eq!(
-        loop0(&s)["stale_events"].as_u64().unwrap(),
-        stale_before + 1
-    );
-    assert_eq!(loop0(&s)["last_fk"], 0.0, "stale means pass-through");
-    assert_eq!(loop0(&s)["last_u"], loop0(&s)["last_op"]);
     assert_eq!(
         loop0(&s)["last_seq"],
         150,
@@ -477,19 +457,11 @@ fn gateway_kill9_makes_the_loop_stale_never_wrong_and_a_restart_resumes() {
     });
     let stale_before = loop0(&s)["stale_events"].as_u64().unwrap();
     gw.kill9();
-    let killed = Instant::now();
-    let s = rig.wait_status(
+    let s = rig.expect_stale(
         &dcfg,
-        Duration::from_secs(5),
         "stale after gateway kill",
-        |s| loop0(s)["quality"] == "stale_input",
-    );
-    assert!(killed.elapsed() < Duration::from_secs(3));
-    assert_eq!(loop0(&s)["last_fk"], 0.0, "stale means pass-through");
-    assert_eq!(
-        loop0(&s)["last_u"],
-        loop0(&s)["last_op"],
-        "u is the last OP"
+        Instant::now(),
+        stale_before,
     );
     let samples = loop0(&s)["counters"]["samples"].as_u64().unwrap();
 

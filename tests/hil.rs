@@ -15,8 +15,6 @@ fn timing_lock() -> std::sync::MutexGuard<'static, ()> {
     TIMING.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-const TICK_10MS: &str = "tick_period_ms = 10\nstale_ticks = 5\nsummary_interval_s = 0";
-
 #[test]
 fn lockstep_hil_equals_offline_simulation_bit_for_bit() {
     let rig = Rig::new("lock");
@@ -152,18 +150,6 @@ fn free_running_compensation_reduces_pv_amplitude() {
     );
 }
 
-fn one_loop(method: &str) -> String {
-    format!("[[loop]]\nid = 1\nname = \"FIC1\"\ncompensator = {method}\n")
-}
-
-const SINUS: &str = "{ method = \"sinusoid\", amplitude = 2.0, omega = 1.0 }";
-const KNOCKER: &str =
-    "{ method = \"knocker\", amplitude = 2.5, pulse_width = 2, pulse_interval = 5 }";
-
-fn loop0(s: &serde_json::Value) -> &serde_json::Value {
-    &s["loops"][0]
-}
-
 #[test]
 fn plant_kill9_goes_stale_and_a_restarted_plant_resumes() {
     let _serial = timing_lock();
@@ -187,23 +173,11 @@ fn plant_kill9_goes_stale_and_a_restarted_plant_resumes() {
         .as_u64()
         .unwrap();
     plant.kill9();
-    let killed = Instant::now();
-    let s = rig.wait_status(
+    let s = rig.expect_stale(
         &dcfg,
-        Duration::from_secs(5),
         "stale after plant kill",
-        |s| loop0(s)["quality"] == "stale_input",
-    );
-    assert!(killed.elapsed() < Duration::from_secs(3));
-    assert_eq!(
-        loop0(&s)["stale_events"].as_u64().unwrap(),
-        stale_before + 1
-    );
-    assert_eq!(loop0(&s)["last_fk"], 0.0, "stale means pass-through");
-    assert_eq!(
-        loop0(&s)["last_u"],
-        loop0(&s)["last_op"],
-        "stale: u is the last OP"
+        Instant::now(),
+        stale_before,
     );
     let samples_before = loop0(&s)["counters"]["samples"].as_u64().unwrap();
 

@@ -9,6 +9,24 @@ use std::time::{Duration, Instant};
 
 static COUNTER: AtomicU32 = AtomicU32::new(0);
 
+/// `[daemon]` keys of a 10 ms tick daemon that calls a loop stale after 5 ticks without a sample.
+pub const TICK_10MS: &str = "tick_period_ms = 10\nstale_ticks = 5\nsummary_interval_s = 0";
+/// A sinusoid compensator, as a TOML inline table.
+pub const SINUS: &str = "{ method = \"sinusoid\", amplitude = 2.0, omega = 1.0 }";
+/// A knocker compensator, as a TOML inline table.
+pub const KNOCKER: &str =
+    "{ method = \"knocker\", amplitude = 2.5, pulse_width = 2, pulse_interval = 5 }";
+
+/// One `[[loop]]` (id 1, FIC1) with the compensator `method` (a TOML inline table).
+pub fn one_loop(method: &str) -> String {
+    format!("[[loop]]\nid = 1\nname = \"FIC1\"\ncompensator = {method}\n")
+}
+
+/// The first loop of a status document.
+pub fn loop0(s: &serde_json::Value) -> &serde_json::Value {
+    &s["loops"][0]
+}
+
 /// Path of a built binary of this package.
 pub fn bin(name: &str) -> &'static str {
     match name {
@@ -291,4 +309,42 @@ pub fn paper_loops(enable_at_seq: u64) -> String {
         ));
     }
     s
+}
+
+impl Rig {
+    /// After its source of samples (`what`) stopped at `stopped`: waits until the daemon calls the
+    /// first loop stale, and checks the fail-safe: within 3 s, one more stale event than
+    /// `stale_before`, no compensation and u = the last OP. Returns that status.
+    pub fn expect_stale(
+        &self,
+        config: &Path,
+        what: &str,
+        stopped: Instant,
+        stale_before: u64,
+    ) -> serde_json::Value {
+        let s = self.wait_status(config, Duration::from_secs(5), what, |s| {
+            loop0(s)["quality"] == "stale_input"
+        });
+        assert!(
+            stopped.elapsed() < Duration::from_secs(3),
+            "{what}: stale only after {:?}",
+            stopped.elapsed()
+        );
+        assert_eq!(
+            loop0(&s)["stale_events"].as_u64().unwrap(),
+            stale_before + 1,
+            "{what}: one stale event"
+        );
+        assert_eq!(
+            loop0(&s)["last_fk"],
+            0.0,
+            "{what}: stale means pass-through"
+        );
+        assert_eq!(
+            loop0(&s)["last_u"],
+            loop0(&s)["last_op"],
+            "{what}: stale, u is the last OP"
+        );
+        s
+    }
 }
