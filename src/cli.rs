@@ -34,3 +34,54 @@ pub fn write_man_pages(cmd: clap::Command, dir: &Path) -> std::io::Result<Vec<Pa
     pages.sort();
     Ok(pages)
 }
+
+/// Why a command of one of the binaries failed: the message printed after the binary's name, and
+/// the process exit code (1 in general, [`crate::config::EXIT_CONFIG`] for a bad configuration).
+#[derive(Debug)]
+pub struct Failure {
+    /// Process exit code.
+    pub code: u8,
+    /// What to print (one line, without the binary's name).
+    pub message: String,
+}
+
+impl Failure {
+    /// A failure with exit code `code`.
+    pub fn new(code: u8, message: impl std::fmt::Display) -> Failure {
+        Failure {
+            code,
+            message: message.to_string(),
+        }
+    }
+
+    /// Prints `NAME: message` to stderr and returns the exit code.
+    pub fn report(&self, name: &str) -> std::process::ExitCode {
+        eprintln!("{name}: {}", self.message);
+        std::process::ExitCode::from(self.code)
+    }
+}
+
+impl From<crate::config::ConfigError> for Failure {
+    fn from(e: crate::config::ConfigError) -> Self {
+        Failure::new(
+            crate::config::EXIT_CONFIG as u8,
+            format!("config error: {e}"),
+        )
+    }
+}
+
+/// A general failure (exit code 1).
+pub fn fail(message: impl std::fmt::Display) -> Failure {
+    Failure::new(1, message)
+}
+
+impl From<crate::report::ReportError> for Failure {
+    fn from(e: crate::report::ReportError) -> Self {
+        let code = if e.is_data_error() {
+            crate::report::EXIT_DATA as u8
+        } else {
+            1
+        };
+        Failure::new(code, e)
+    }
+}

@@ -3,8 +3,9 @@
 use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::process::ExitCode;
-use stictiond::config::{self, ConfigError, SimConfig, EXIT_CONFIG};
-use stictiond::report::{AnalysedRun, ReportError, RunOptions, RunParams, EXIT_DATA};
+use stictiond::cli::{fail, Failure};
+use stictiond::config::{self, SimConfig, EXIT_CONFIG};
+use stictiond::report::{AnalysedRun, RunOptions, RunParams};
 use stictiond::valve::{ModelKind, Span, Valve};
 
 /// Plant simulator and offline tools for stictiond: closed-loop simulation, the seed-paper
@@ -235,41 +236,6 @@ impl From<ModelArg> for ModelKind {
     }
 }
 
-/// A failure with the exit code it maps to.
-struct Failure {
-    code: u8,
-    message: String,
-}
-
-impl From<ConfigError> for Failure {
-    fn from(e: ConfigError) -> Self {
-        Failure {
-            code: EXIT_CONFIG as u8,
-            message: format!("config error: {e}"),
-        }
-    }
-}
-
-impl From<ReportError> for Failure {
-    fn from(e: ReportError) -> Self {
-        Failure {
-            code: if e.is_data_error() {
-                EXIT_DATA as u8
-            } else {
-                1
-            },
-            message: e.to_string(),
-        }
-    }
-}
-
-fn fail(message: impl std::fmt::Display) -> Failure {
-    Failure {
-        code: 1,
-        message: message.to_string(),
-    }
-}
-
 /// Restores the default SIGPIPE action so `plantsim ... | head` ends quietly instead of failing on
 /// a closed pipe (Rust ignores SIGPIPE by default).
 fn default_sigpipe() {
@@ -282,10 +248,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(f) => {
-            eprintln!("plantsim: {}", f.message);
-            ExitCode::from(f.code)
-        }
+        Err(f) => f.report("plantsim"),
     }
 }
 

@@ -4,7 +4,8 @@ use clap::{CommandFactory, Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
-use stictiond::config::{self, ConfigError, DaemonConfig, EXIT_CONFIG};
+use stictiond::cli::{fail, Failure};
+use stictiond::config::{self, DaemonConfig};
 use stictiond::daemon::control::{self, ControlCommand, ControlReply};
 use stictiond::ipc::{request_kind, Channel};
 
@@ -146,27 +147,6 @@ enum Command {
     },
 }
 
-struct Failure {
-    code: u8,
-    message: String,
-}
-
-impl From<ConfigError> for Failure {
-    fn from(e: ConfigError) -> Self {
-        Failure {
-            code: EXIT_CONFIG as u8,
-            message: format!("config error: {e}"),
-        }
-    }
-}
-
-fn fail(message: impl std::fmt::Display) -> Failure {
-    Failure {
-        code: 1,
-        message: message.to_string(),
-    }
-}
-
 fn main() -> ExitCode {
     let cli = Cli::parse();
     if !matches!(
@@ -180,10 +160,7 @@ fn main() -> ExitCode {
     }
     match dispatch(cli) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(f) => {
-            eprintln!("stictiond: {}", f.message);
-            ExitCode::from(f.code)
-        }
+        Err(f) => f.report("stictiond"),
     }
 }
 
