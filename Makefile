@@ -31,7 +31,7 @@ CARGO       ?= cargo
 DESTDIR     ?=
 
 BINARIES := stictiond plantsim
-UNITS    := stictiond.service plantsim.service
+UNITS    := stictiond.service plantsim.service stictiond-gateway.service
 RELEASE  := target/release
 GEN      := target/dist
 # Where the daemon and the simulator meet: the RuntimeDirectory of both units.
@@ -72,10 +72,10 @@ install: all
 	    > $(DESTDIR)$(UNITDIR)/$$u && chmod 0644 $(DESTDIR)$(UNITDIR)/$$u || exit 1; \
 	done
 	install -m 0644 systemd/stictiond.sysusers.conf $(DESTDIR)$(SYSUSERSDIR)/stictiond.conf
-	install -m 0644 docs/config.md README.md $(DESTDIR)$(DOCDIR)/
+	install -m 0644 docs/config.md docs/gateway.md README.md $(DESTDIR)$(DOCDIR)/
 	# Configs: the examples with the iceoryx2 root path in the units' shared RuntimeDirectory;
 	# an existing file is never overwritten (the new one goes beside it as *.toml.new).
-	for c in stictiond.toml plantsim.toml paper.toml; do \
+	for c in stictiond.toml plantsim.toml paper.toml gateway.toml; do \
 	  dst=$(DESTDIR)$(CONFDIR)/$$c; [ -e $$dst ] && dst=$$dst.new; \
 	  sed 's|^# root_path = "$(RUNDIR)".*|root_path = "$(RUNDIR)"|' config/$$c > $$dst && \
 	  chmod 0644 $$dst || exit 1; \
@@ -88,7 +88,7 @@ install: all
 	      --home-dir / --shell /usr/sbin/nologin stictiond; \
 	  fi; \
 	  if [ -d /run/systemd/system ]; then systemctl daemon-reload; fi; \
-	  echo "installed; start with: systemctl enable --now stictiond (and plantsim on a test rig)"; \
+	  echo "installed; start with: systemctl enable --now stictiond (and stictiond-gateway for a DCS over Modbus/OPC UA, or plantsim on a test rig)"; \
 	fi
 
 uninstall:

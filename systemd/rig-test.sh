@@ -6,6 +6,7 @@
 #   sysusers.d creates the service user; `systemctl start stictiond` returns after READY=1;
 #   plantsim.service and stictiond.service, both hardened, share memory (the loop is compensated);
 #   `systemctl reload` re-reads the config; a frozen daemon is killed by the watchdog and restarted;
+#   stictiond-gateway.service takes the plant's place and OP written over Modbus TCP is compensated;
 #   SCHED_FIFO and mlockall are granted by LimitRTPRIO=/LimitMEMLOCK= (skipped where the machine's
 #   own hard limits forbid it); a bad config exits 78 and is not restarted; the journal has no ANSI
 #   escapes; the exposure as the running systemd computes it.
@@ -48,6 +49,26 @@ if [[ ${1:-} == --inside ]]; then
     check "the watchdog kills a hung daemon and Restart= brings it back" \
         '[ "$(show stictiond NRestarts)" -ge 1 ] && [ "$(show stictiond MainPID)" != "$pid" ] && [ "$(show stictiond ActiveState)" = active ] && journalctl -u stictiond | grep -q "Watchdog timeout"'
 
+    # The DCS side through the gateway unit instead of plantsim: OP written over Modbus TCP (raw
+    # function-16 frames through bash's /dev/tcp) every 0.5 s; the daemon ticks at 1 s.
+    modbus_write_op() {  # $1 = count
+        local i
+        for ((i = 0; i < $1; i++)); do
+            exec 3<> /dev/tcp/127.0.0.1/5020 || return 1
+            printf '\x00\x01\x00\x00\x00\x0b\x01\x10\x00\x00\x00\x02\x04\x42\x48\x00\x00' >&3
+            [ "$(timeout 2 head -c 12 <&3 | od -An -tx1 | tr -d ' \n')" = 000100000006011000000002 ] || { exec 3>&-; return 1; }
+            exec 3>&-
+            sleep 0.5
+        done
+    }
+    systemctl stop plantsim
+    check "the gateway starts: Type=notify, start returns after READY=1" \
+        'systemctl start stictiond-gateway.service && [ "$(show stictiond-gateway ActiveState)" = active ]'
+    check "OP written over Modbus TCP reaches the daemon through the gateway unit: the loop is compensated" \
+        'modbus_write_op 10 && s=$(status_json) && [ "$(echo "$s" | field quality)" = good ] && [ "$(echo "$s" | field last_op)" = 50.0 ]'
+    systemctl stop stictiond-gateway
+    check "the gateway stops cleanly" '[ "$(show stictiond-gateway Result)" = success ]'
+
     sed 's/^priority = 0 .*/priority = 50/; s/^mlock = false .*/mlock = true/' /etc/stictiond/stictiond.toml > /run/rt.toml
     chmod 0644 /run/rt.toml
     dropin /run/rt.toml
@@ -76,12 +97,13 @@ if [[ ${1:-} == --inside ]]; then
     systemctl reset-failed stictiond
     check "stop: SIGTERM, final bypass, exit 0" \
         'systemctl start stictiond && systemctl stop plantsim stictiond && [ "$(show stictiond Result)" = success ] && journalctl -u stictiond -o cat | grep -q "final bypass"'
-    check "the journal has no ANSI escapes" '! journalctl -u stictiond -u plantsim -o cat | grep -q $'"'"'\x1b'"'"''
+    check "the journal has no ANSI escapes" '! journalctl -u stictiond -u plantsim -u stictiond-gateway -o cat | grep -q $'"'"'\x1b'"'"''
     echo "-- journal of the last run"
     journalctl -u stictiond -o cat | tail -6
     echo "-- systemd-analyze security (running systemd)"
     systemd-analyze security stictiond.service | tail -1
     systemd-analyze security plantsim.service | tail -1
+    systemd-analyze security stictiond-gateway.service | tail -1
     echo "RESULT fails=$fails"
     exit 0
 fi

@@ -147,6 +147,8 @@ async fn serve(cfg: GatewayConfig) -> Result<(), GatewayError> {
         loops = state.loops().len(),
         "gateway ready"
     );
+    // systemd (Type=notify): the servers are listening and the bridge has its iceoryx2 ports.
+    let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Ready]);
 
     let mut summary = tokio::time::interval(Duration::from_secs(60));
     summary.tick().await;
@@ -158,6 +160,7 @@ async fn serve(cfg: GatewayConfig) -> Result<(), GatewayError> {
         }
     }
     info!("stopping");
+    let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Stopping]);
     if let Some((handle, task)) = opcua_task {
         handle.cancel();
         let _ = tokio::time::timeout(Duration::from_secs(2), task).await;
