@@ -119,6 +119,7 @@ enum Command {
     /// Examples:
     ///   plantsim diagnose run.csv historian.csv
     ///   plantsim diagnose --evaluate ../shared/data
+    ///   plantsim diagnose --evaluate ../shared/data --sources sacac,stictiongpt --per-file
     #[command(verbatim_doc_comment)]
     Diagnose {
         /// Loop CSV files.
@@ -138,6 +139,10 @@ enum Command {
         /// With --evaluate: also list every file's verdict and indices.
         #[arg(long, requires = "evaluate")]
         per_file: bool,
+        /// With --evaluate: only these sources (comma-separated, e.g. sacac,stictiongpt); files of
+        /// other sources are not read. Default: all.
+        #[arg(long, requires = "evaluate", value_delimiter = ',')]
+        sources: Vec<String>,
         /// Controller integral time Ti, s: enables Hägglund's load detector (IAE_lim = 2a/(2π/Ti),
         /// T_sup = 50 Ti, n_lim = 10), reported beside the verdict.
         #[arg(long)]
@@ -357,9 +362,21 @@ fn run(cli: Cli) -> Result<(), Failure> {
             json,
             evaluate,
             per_file,
+            sources,
             ti,
             pv_span,
-        } => diagnose(files, loop_type, json, evaluate, per_file, ti, pv_span),
+        } => diagnose(
+            files,
+            loop_type,
+            json,
+            evaluate.map(|dir| EvalArgs {
+                dir,
+                per_file,
+                sources,
+            }),
+            ti,
+            pv_span,
+        ),
         Command::Valve {
             model,
             s,
@@ -589,12 +606,18 @@ fn report(
     Ok(())
 }
 
+/// The `--evaluate` options of `plantsim diagnose`.
+struct EvalArgs {
+    dir: PathBuf,
+    per_file: bool,
+    sources: Vec<String>,
+}
+
 fn diagnose(
     files: Vec<PathBuf>,
     loop_type: LoopTypeArg,
     json: bool,
-    evaluate: Option<PathBuf>,
-    per_file: bool,
+    evaluate: Option<EvalArgs>,
     ti: Option<f64>,
     pv_span: f64,
 ) -> Result<(), Failure> {
@@ -618,8 +641,14 @@ fn diagnose(
             message: format!("--pv-span: must be > 0, got {pv_span}"),
         });
     }
-    if let Some(dir) = evaluate {
-        let ev = eval::evaluate(&dir, forced, |f| eprint!("\rdiagnosing {f:<70}")).map_err(fail)?;
+    if let Some(EvalArgs {
+        dir,
+        per_file,
+        sources,
+    }) = evaluate
+    {
+        let ev = eval::evaluate(&dir, forced, &sources, |f| eprint!("\rdiagnosing {f:<70}"))
+            .map_err(fail)?;
         eprint!("\r{:<90}\r", "");
         if json {
             println!("{}", serde_json::to_string_pretty(&ev).unwrap_or_default());

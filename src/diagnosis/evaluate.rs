@@ -341,16 +341,22 @@ fn score(source: &str, files: &[&FileResult]) -> Score {
 }
 
 /// Runs the diagnosis on every labelled, unflagged file of `dir` and scores it per source.
-/// `progress` is called with each file name before it is diagnosed.
+/// `sources`: the sources to evaluate (empty: all); files of other sources are neither loaded nor
+/// diagnosed, so a held-out source stays unseen. `progress` is called with each file name before
+/// it is diagnosed.
 pub fn evaluate(
     dir: &Path,
     loop_type_override: Option<LoopType>,
+    sources: &[String],
     mut progress: impl FnMut(&str),
 ) -> Result<Evaluation, EvalError> {
     let manifest = read_manifest(dir)?;
     let mut skipped = Vec::new();
     let mut chosen = Vec::new();
     for row in manifest {
+        if !sources.is_empty() && !sources.iter().any(|s| s == &row.source) {
+            continue;
+        }
         if row.label == "unknown" {
             skipped.push(Skipped {
                 file: row.file,
