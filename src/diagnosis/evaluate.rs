@@ -436,15 +436,15 @@ pub fn format_report(ev: &Evaluation, per_file: bool) -> String {
     if per_file {
         let _ = writeln!(
             s,
-            "{:<58} {:<11} {:<4} {:<13} {:>7} {:>6} {:>6} {:>6} {:>6}",
-            "file", "label", "type", "verdict", "T[s]", "SI", "|dphi|", "2nd", "coupl"
+            "{:<58} {:<11} {:<4} {:<13} {:>6} {:>7} {:>6} {:>6} {:>6} {:>6}",
+            "file", "label", "type", "verdict", "score", "T[s]", "SI", "|dphi|", "2nd", "coupl"
         );
         for f in &ev.files {
             let d = &f.diagnosis;
             let ix = &d.indices;
             let _ = writeln!(
                 s,
-                "{:<58} {:<11} {:<4} {:<13} {:>7} {:>6} {:>6} {:>6} {:>6}",
+                "{:<58} {:<11} {:<4} {:<13} {:>6} {:>7} {:>6} {:>6} {:>6} {:>6}",
                 f.row.file,
                 f.row.label,
                 match f.loop_type {
@@ -453,6 +453,7 @@ pub fn format_report(ev: &Evaluation, per_file: bool) -> String {
                     LoopType::Unknown => "?",
                 },
                 d.verdict.name(),
+                d.score.map_or("-".into(), |v| format!("{v:+.2}")),
                 d.oscillation
                     .period_s
                     .map_or("-".into(), |p| format!("{:.0}", p.value)),

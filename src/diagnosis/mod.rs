@@ -15,10 +15,14 @@
 //! 4. **Nonlinearity** — harmonic phase coupling of the control error, after the bicoherence test of
 //!    Choudhury et al. (2004) ([`coupling`]).
 //!
-//! Each index votes stiction / no stiction / undetermined. The verdict is *stiction* if at least
-//! [`MIN_AGREEING`] indices vote stiction and more vote stiction than not, *no stiction* under the
-//! mirror condition, and *inconclusive* otherwise. The apparent stiction comes from the OP–PV
-//! ellipse ([`ellipse`], Choudhury et al. 2006).
+//! Each index votes stiction / no stiction / undetermined, and also gives a signed *evidence* in
+//! [−1, 1]: linear between its no-stiction threshold (−1) and its stiction threshold (+1), clamped.
+//! The verdict is a weighted mean of the evidence of the indices that could be computed
+//! ([`EvidenceWeights`]: the curve fit weighs [`SHAPE_WEIGHT`], the loop-type–specific test of
+//! Horch [`PHASE_WEIGHT`], the coupling test [`COUPLING_WEIGHT`]): *stiction* if the score is at least
+//! [`SCORE_STICTION`], *no stiction* if at most −[`SCORE_STICTION`], *inconclusive* in between or
+//! when the computed indices weigh less than [`MIN_EVIDENCE_WEIGHT`]. The apparent stiction comes
+//! from the OP–PV ellipse ([`ellipse`], Choudhury et al. 2006).
 //!
 //! Two entry points share one implementation: [`diagnose`] for a recorded series, and the streaming
 //! [`Diagnoser`] for a daemon, which takes one sample at a time (O(1), no allocation) and runs the
@@ -50,8 +54,24 @@ pub use ellipse::ApparentStiction;
 /// Fewest samples a diagnosis is attempted on.
 pub const MIN_SAMPLES: usize = 64;
 
-/// Fewest indices that must agree for a stiction or no-stiction verdict.
-pub const MIN_AGREEING: usize = 2;
+/// Weight of He et al.'s (2007) curve fit in the verdict score: the largest, because it is the
+/// test built to tell a sinusoidal (linear or external) cycle from a triangular (stiction) one,
+/// which is exactly where Horch's tests are weak (a slow external disturbance also gives an odd
+/// CCF, Horch 1999; on the simulated set sinusoidal disturbances at 80–300 s gave |Δφ| 0.7–1.5).
+pub const SHAPE_WEIGHT: f64 = 1.5;
+/// Weight of the loop-type–specific test of Horch in the verdict score: the OP–PV cross-correlation
+/// (1999) for self-regulating loops, the second-difference distribution (2002) for integrating ones.
+pub const PHASE_WEIGHT: f64 = 1.0;
+/// Weight of the harmonic-coupling test in the verdict score: the smallest, because it is our
+/// formulation (not validated in the literature in this form) and loses power on noisy, irregular
+/// cycles.
+pub const COUPLING_WEIGHT: f64 = 0.5;
+/// Score at or above which the verdict is *stiction* (at or below its negative: *no stiction*): a
+/// quarter of full agreement, fixed a priori.
+pub const SCORE_STICTION: f64 = 0.25;
+/// Least total weight of computed indices for a decided verdict: the curve fit and at least one
+/// other index.
+pub const MIN_EVIDENCE_WEIGHT: f64 = 2.0;
 
 /// Knocker pulse width recommended, samples (Hägglund 2002 / the seed paper: τ = 2h).
 pub const KNOCKER_PULSE_WIDTH: u32 = 2;
@@ -142,7 +162,7 @@ pub enum Reason {
     ConstantSignal,
     /// The control error does not oscillate regularly.
     NoOscillation,
-    /// The oscillating loop's indices voted.
+    /// The oscillating loop's indices were scored.
     Votes,
 }
 
@@ -162,6 +182,8 @@ pub struct Thresholds {
     pub gaussian_gain: f64,
     /// Second-difference test: camel gain ≥ this is no stiction.
     pub camel_gain: f64,
+    /// Verdict score at or above this is stiction, at or below its negative no stiction.
+    pub score_stiction: f64,
 }
 
 impl Default for Thresholds {
@@ -173,6 +195,7 @@ impl Default for Thresholds {
             ccf_even: ccf::EVEN_PHASE,
             gaussian_gain: distribution::GAUSSIAN_GAIN,
             camel_gain: distribution::CAMEL_GAIN,
+            score_stiction: SCORE_STICTION,
         }
     }
 }
@@ -184,6 +207,8 @@ pub struct DiagnosisConfig {
     pub loop_type: LoopType,
     /// Thresholds of the indices.
     pub thresholds: Thresholds,
+    /// Weights of the indices in the verdict score.
+    pub weights: EvidenceWeights,
     /// Hägglund's load detector on the control error, if its parameters are known (it is
     /// reported, not voted: its limits depend on the signal range and tuning).
     pub hagglund: Option<HagglundConfig>,
@@ -194,6 +219,7 @@ impl Default for DiagnosisConfig {
         DiagnosisConfig {
             loop_type: LoopType::SelfRegulating,
             thresholds: Thresholds::default(),
+            weights: EvidenceWeights::default(),
             hagglund: None,
         }
     }
@@ -216,13 +242,16 @@ pub struct OscillationReport {
     pub hagglund: Option<HagglundStatus>,
 }
 
-/// One index: its value and vote.
+/// One index: its value, vote and signed evidence.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Index<T> {
     /// The index's numbers.
     pub result: T,
     /// Its vote.
     pub vote: Vote,
+    /// Signed evidence in [−1, 1]: −1 at or beyond the no-stiction threshold, +1 at or beyond the
+    /// stiction threshold, linear in between (see [`evidence_between`]).
+    pub evidence: f64,
 }
 
 /// Curve-fit index with the signal it was computed on.
@@ -247,7 +276,59 @@ pub struct Indices {
     pub coupling: Option<Index<HarmonicCoupling>>,
 }
 
+/// Weights of the indices in the verdict score.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EvidenceWeights {
+    /// He et al. curve fit.
+    pub curve_fit: f64,
+    /// Horch CCF (self-regulating loops).
+    pub cross_correlation: f64,
+    /// Horch second difference (integrating loops).
+    pub second_difference: f64,
+    /// Harmonic coupling.
+    pub coupling: f64,
+}
+
+impl Default for EvidenceWeights {
+    fn default() -> Self {
+        EvidenceWeights {
+            curve_fit: SHAPE_WEIGHT,
+            cross_correlation: PHASE_WEIGHT,
+            second_difference: PHASE_WEIGHT,
+            coupling: COUPLING_WEIGHT,
+        }
+    }
+}
+
 impl Indices {
+    /// Weighted mean evidence of the computed indices and their total weight (`(0, 0)` if none).
+    pub fn score(&self, w: &EvidenceWeights) -> (f64, f64) {
+        let items = [
+            (self.curve_fit.map(|i| i.evidence), w.curve_fit),
+            (
+                self.cross_correlation.map(|i| i.evidence),
+                w.cross_correlation,
+            ),
+            (
+                self.second_difference.map(|i| i.evidence),
+                w.second_difference,
+            ),
+            (self.coupling.map(|i| i.evidence), w.coupling),
+        ];
+        let (mut sum, mut total) = (0.0, 0.0);
+        for (e, wt) in items {
+            if let Some(e) = e {
+                sum += wt * e;
+                total += wt;
+            }
+        }
+        if total > 0.0 {
+            (sum / total, total)
+        } else {
+            (0.0, 0.0)
+        }
+    }
+
     fn votes(&self) -> [Vote; 4] {
         [
             self.curve_fit.map_or(Vote::Undetermined, |i| i.vote),
@@ -283,8 +364,11 @@ pub struct Diagnosis {
     pub verdict: Verdict,
     /// Why.
     pub reason: Reason,
-    /// Indices voting stiction and no stiction.
+    /// Indices voting stiction and no stiction (reported; the verdict uses [`Diagnosis::score`]).
     pub votes: [usize; 2],
+    /// Weighted mean evidence of the computed indices, in [−1, 1] (None unless the loop
+    /// oscillates).
+    pub score: Option<f64>,
     /// The oscillation.
     pub oscillation: OscillationReport,
     /// The indices (empty unless the loop oscillates).
@@ -332,6 +416,18 @@ impl Workspace {
     pub fn capacity(&self) -> usize {
         self.capacity
     }
+}
+
+/// Signed evidence of an index value `v` with no-stiction threshold `no_max` and stiction
+/// threshold `yes_min` (`no_max < yes_min`): −1 at or below `no_max`, +1 at or above `yes_min`,
+/// linear in between. 0 for a non-finite value.
+pub fn evidence_between(v: f64, no_max: f64, yes_min: f64) -> f64 {
+    if !v.is_finite() || yes_min <= no_max {
+        return 0.0;
+    }
+    let mid = 0.5 * (no_max + yes_min);
+    let half = 0.5 * (yes_min - no_max);
+    ((v - mid) / half).clamp(-1.0, 1.0)
 }
 
 fn vote_between(v: f64, no_max: f64, yes_min: f64) -> Vote {
@@ -387,6 +483,7 @@ pub fn diagnose_with(
         verdict: Verdict::Inconclusive,
         reason: Reason::TooShort,
         votes: [0, 0],
+        score: None,
         oscillation: empty_osc,
         indices: Indices {
             curve_fit: None,
@@ -445,6 +542,7 @@ pub fn diagnose_with(
     let shape = |fit: CurveFit, signal: &'static str| Index {
         result: ShapeIndex { signal, fit },
         vote: vote_between(fit.si, t.si_no_stiction, t.si_stiction),
+        evidence: evidence_between(fit.si, t.si_no_stiction, t.si_stiction),
     };
     let fit_op = |ws: &mut Workspace| {
         curve_fit::curve_fit(&ws.op[..n], period, &mut ws.cycles, &mut ws.b).map(|f| shape(f, "op"))
@@ -476,30 +574,41 @@ pub fn diagnose_with(
         .map(|c| Index {
             result: c,
             vote: vote_between(c.phase.abs(), t.ccf_even, t.ccf_odd),
+            evidence: evidence_between(c.phase.abs(), t.ccf_even, t.ccf_odd),
         });
     }
     if cfg.loop_type == LoopType::Integrating {
         d.indices.second_difference =
             distribution::second_difference(&ws.pv[..n], period, &mut ws.a, &mut ws.b).map(|s| {
+                // A small camel gain (Gaussian) means stiction: invert the scale.
+                let noisy = s.signal_to_noise < distribution::NOISE_FACTOR;
                 Index {
                     result: s,
-                    // A small camel gain (Gaussian) means stiction: invert the scale.
-                    vote: if s.signal_to_noise < distribution::NOISE_FACTOR {
+                    vote: if noisy {
                         Vote::Undetermined
                     } else {
                         vote_between(-s.camel_gain, -t.camel_gain, -t.gaussian_gain)
+                    },
+                    evidence: if noisy {
+                        0.0
+                    } else {
+                        evidence_between(-s.camel_gain, -t.camel_gain, -t.gaussian_gain)
                     },
                 }
             });
     }
     d.indices.coupling =
-        coupling::harmonic_coupling(&ws.e[..n], period, &mut ws.coupling).map(|c| Index {
-            result: c,
-            vote: match c.outcome {
-                Coupling::Nonlinear => Vote::Stiction,
-                Coupling::Linear => Vote::NoStiction,
-                Coupling::Undetermined => Vote::Undetermined,
-            },
+        coupling::harmonic_coupling(&ws.e[..n], period, &mut ws.coupling).map(|c| {
+            let (vote, evidence) = match c.outcome {
+                Coupling::Nonlinear => (Vote::Stiction, 1.0),
+                Coupling::Linear => (Vote::NoStiction, -1.0),
+                Coupling::Undetermined => (Vote::Undetermined, 0.0),
+            };
+            Index {
+                result: c,
+                vote,
+                evidence,
+            }
         });
 
     let votes = d.indices.votes();
@@ -507,9 +616,13 @@ pub fn diagnose_with(
     let no = votes.iter().filter(|&&v| v == Vote::NoStiction).count();
     d.votes = [yes, no];
     d.reason = Reason::Votes;
-    d.verdict = if yes >= MIN_AGREEING && yes > no {
+    let (score, weight) = d.indices.score(&cfg.weights);
+    d.score = Some(score);
+    d.verdict = if weight < MIN_EVIDENCE_WEIGHT {
+        Verdict::Inconclusive
+    } else if score >= t.score_stiction {
         Verdict::Stiction
-    } else if no >= MIN_AGREEING && no > yes {
+    } else if score <= -t.score_stiction {
         Verdict::NoStiction
     } else {
         Verdict::Inconclusive
@@ -647,5 +760,50 @@ impl Diagnoser {
         );
         d.oscillation.hagglund = self.hagglund();
         d
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn evidence_is_linear_between_the_thresholds_and_clamped() {
+        assert_eq!(evidence_between(0.4, 0.4, 0.6), -1.0);
+        assert_eq!(evidence_between(0.6, 0.4, 0.6), 1.0);
+        assert!(evidence_between(0.5, 0.4, 0.6).abs() < 1e-12);
+        assert_eq!(evidence_between(0.05, 0.4, 0.6), -1.0);
+        assert_eq!(evidence_between(0.95, 0.4, 0.6), 1.0);
+        assert_eq!(evidence_between(f64::NAN, 0.4, 0.6), 0.0);
+        assert_eq!(evidence_between(0.5, 0.6, 0.4), 0.0);
+    }
+
+    #[test]
+    fn score_is_the_weighted_mean_of_the_computed_indices() {
+        let ix = Indices {
+            curve_fit: None,
+            cross_correlation: None,
+            second_difference: None,
+            coupling: None,
+        };
+        assert_eq!(ix.score(&EvidenceWeights::default()), (0.0, 0.0));
+        let fit = CurveFit {
+            si: 0.7,
+            mse_sine: 1.0,
+            mse_triangle: 0.4,
+            half_cycles: 10,
+        };
+        let ix = Indices {
+            curve_fit: Some(Index {
+                result: ShapeIndex { signal: "op", fit },
+                vote: Vote::Stiction,
+                evidence: 1.0,
+            }),
+            ..ix
+        };
+        let (s, w) = ix.score(&EvidenceWeights::default());
+        assert_eq!((s, w), (1.0, SHAPE_WEIGHT));
+        // The curve fit alone weighs less than a decided verdict needs.
+        assert!(w < MIN_EVIDENCE_WEIGHT);
     }
 }

@@ -58,7 +58,7 @@ pub fn format_table(entries: &[(String, Diagnosis)]) -> String {
         "loop",
         "type",
         "verdict",
-        "votes",
+        "score",
         "T [s]",
         "r",
         "PV amp",
@@ -119,11 +119,7 @@ pub fn format_table(entries: &[(String, Diagnosis)]) -> String {
                 LoopType::Unknown => "?",
             },
             d.verdict.name(),
-            if d.reason == super::Reason::Votes {
-                format!("{}/{}", d.votes[0], d.votes[1])
-            } else {
-                "-".into()
-            },
+            d.score.map_or("-".into(), |v| format!("{v:+.2}")),
             pm(o.period_s, 1),
             o.regularity.map_or("-".into(), |r| format!("{:.2}", r.r)),
             pm(o.pv.map(|c| c.amplitude), 3),
@@ -137,7 +133,8 @@ pub fn format_table(entries: &[(String, Diagnosis)]) -> String {
     }
     let _ = writeln!(
         s,
-        "votes: stiction/no-stiction indices; index marks: S stiction, N no stiction, ? undetermined; \
+        "score: weighted evidence of the indices (-1 no stiction .. +1 stiction; decided at ±0.25); \
+         index marks: S stiction, N no stiction, ? undetermined; \
          |dphi|: Horch CCF phase (rad, SR loops), g: camel gain of PV's 2nd difference (INT loops)"
     );
     let mut first = true;
