@@ -1,7 +1,8 @@
 //! Simulated calibration set for the stiction diagnosis: runs the closed-loop simulator over a grid
 //! of sticky-valve loops and of loops that oscillate for other reasons, and prints every index and
 //! the verdict. This is the data the thresholds that the literature does not fix (Horch's CCF
-//! band, the second-difference gains) were chosen on, before any real data was diagnosed.
+//! band, the second-difference gains) were chosen on, before any real data was diagnosed, and,
+//! with the SACAC and StictionGPT data, the weights of the verdict score (docs/diagnosis.md).
 //!
 //! Run: `cargo bench --bench diagnosis_sim` (add `-- --csv` for one CSV line per case).
 
@@ -218,8 +219,8 @@ fn main() {
     let csv = std::env::args().any(|a| a == "--csv");
     let (mut tp, mut fnn, mut tn, mut fp, mut inc_s, mut inc_n) = (0, 0, 0, 0, 0, 0);
     println!(
-        "{:<44} {:>5} {:>6} {:>6} {:>6} {:>7} {:>9} {:>5} {:>5} {:>6} {:<12}",
-        "case", "truth", "T", "r", "SI", "dphi", "g2", "bic", "tric", "S^", "verdict"
+        "{:<44} {:>5} {:>6} {:>6} {:>6} {:>7} {:>9} {:>5} {:>5} {:>6} {:>6} {:<12}",
+        "case", "truth", "T", "r", "SI", "dphi", "g2", "bic", "tric", "S^", "score", "verdict"
     );
     for c in cases() {
         let cfg: SimConfig = parse(&c.toml, &c.name).expect("valid case config");
@@ -256,6 +257,7 @@ fn main() {
             f(ix.coupling.map(|i| i.result.bicoherence), 2),
             f(ix.coupling.map(|i| i.result.tricoherence), 2),
             f(d.apparent_stiction.map(|a| a.width), 2),
+            f(d.score, 2),
         ];
         if csv {
             println!(
@@ -267,7 +269,7 @@ fn main() {
             );
         } else {
             println!(
-                "{:<44} {:>5} {:>6} {:>6} {:>6} {:>7} {:>9} {:>5} {:>5} {:>6} {:<12}",
+                "{:<44} {:>5} {:>6} {:>6} {:>6} {:>7} {:>9} {:>5} {:>5} {:>6} {:>6} {:<12}",
                 c.name,
                 if c.stiction { "S" } else { "-" },
                 line[0],
@@ -278,6 +280,7 @@ fn main() {
                 line[5],
                 line[6],
                 line[7],
+                line[8],
                 d.verdict.name()
             );
         }

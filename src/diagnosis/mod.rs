@@ -3,7 +3,9 @@
 //! parameters to try.
 //!
 //! The verdict is built from independent indices, each with thresholds fixed from the literature
-//! or from simulated loops before any real data was looked at (docs/diagnosis.md lists them):
+//! or from simulated loops before any real data was looked at; the weights of the verdict score
+//! were chosen on the simulated set and the SACAC/StictionGPT part of the real data, with ISDB held
+//! out (docs/diagnosis.md lists all of them and the protocol):
 //!
 //! 1. **Oscillation gate** — ACF regularity of the control error (Thornhill et al. 2003,
 //!    [`crate::analysis::oscillation`]). A loop that does not oscillate has no stiction limit cycle:
