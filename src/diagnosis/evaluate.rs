@@ -341,16 +341,22 @@ fn score(source: &str, files: &[&FileResult]) -> Score {
 }
 
 /// Runs the diagnosis on every labelled, unflagged file of `dir` and scores it per source.
-/// `progress` is called with each file name before it is diagnosed.
+/// `sources`: the sources to evaluate (empty: all); files of other sources are neither loaded nor
+/// diagnosed, so a held-out source stays unseen. `progress` is called with each file name before
+/// it is diagnosed.
 pub fn evaluate(
     dir: &Path,
     loop_type_override: Option<LoopType>,
+    sources: &[String],
     mut progress: impl FnMut(&str),
 ) -> Result<Evaluation, EvalError> {
     let manifest = read_manifest(dir)?;
     let mut skipped = Vec::new();
     let mut chosen = Vec::new();
     for row in manifest {
+        if !sources.is_empty() && !sources.iter().any(|s| s == &row.source) {
+            continue;
+        }
         if row.label == "unknown" {
             skipped.push(Skipped {
                 file: row.file,
@@ -430,15 +436,15 @@ pub fn format_report(ev: &Evaluation, per_file: bool) -> String {
     if per_file {
         let _ = writeln!(
             s,
-            "{:<58} {:<11} {:<4} {:<13} {:>7} {:>6} {:>6} {:>6} {:>6}",
-            "file", "label", "type", "verdict", "T[s]", "SI", "|dphi|", "2nd", "coupl"
+            "{:<58} {:<11} {:<4} {:<13} {:>6} {:>7} {:>6} {:>6} {:>6} {:>6}",
+            "file", "label", "type", "verdict", "score", "T[s]", "SI", "|dphi|", "2nd", "coupl"
         );
         for f in &ev.files {
             let d = &f.diagnosis;
             let ix = &d.indices;
             let _ = writeln!(
                 s,
-                "{:<58} {:<11} {:<4} {:<13} {:>7} {:>6} {:>6} {:>6} {:>6}",
+                "{:<58} {:<11} {:<4} {:<13} {:>6} {:>7} {:>6} {:>6} {:>6} {:>6}",
                 f.row.file,
                 f.row.label,
                 match f.loop_type {
@@ -447,6 +453,7 @@ pub fn format_report(ev: &Evaluation, per_file: bool) -> String {
                     LoopType::Unknown => "?",
                 },
                 d.verdict.name(),
+                d.score.map_or("-".into(), |v| format!("{v:+.2}")),
                 d.oscillation
                     .period_s
                     .map_or("-".into(), |p| format!("{:.0}", p.value)),
