@@ -4,10 +4,11 @@
 //! band, the second-difference gains) were chosen on, before any real data was diagnosed, and,
 //! with the SACAC and StictionGPT data, the weights of the verdict score (docs/diagnosis.md).
 //!
-//! Run: `cargo bench --bench diagnosis_sim` (add `-- --csv` for one CSV line per case).
+//! Run: `cargo bench --bench diagnosis_sim` (add `-- --csv` for one CSV line per case; set
+//! `DIAGNOSIS_DESIGN=coupling-score|ngi-score|choudhury` for a design other than the shipped one).
 
 use stictiond::config::{parse, SimConfig};
-use stictiond::diagnosis::{diagnose, DiagnosisConfig, LoopType, Verdict};
+use stictiond::diagnosis::{diagnose, Design, DiagnosisConfig, LoopType, Verdict, SHIPPED_DESIGN};
 
 struct Case {
     name: String,
@@ -217,10 +218,28 @@ fn cases() -> Vec<Case> {
 
 fn main() {
     let csv = std::env::args().any(|a| a == "--csv");
+    let design = std::env::var("DIAGNOSIS_DESIGN")
+        .ok()
+        .and_then(|d| Design::parse(&d))
+        .unwrap_or(SHIPPED_DESIGN);
+    println!("design: {}", design.name());
     let (mut tp, mut fnn, mut tn, mut fp, mut inc_s, mut inc_n) = (0, 0, 0, 0, 0, 0);
     println!(
-        "{:<44} {:>5} {:>6} {:>6} {:>6} {:>7} {:>9} {:>5} {:>5} {:>6} {:>6} {:<12}",
-        "case", "truth", "T", "r", "SI", "dphi", "g2", "bic", "tric", "S^", "score", "verdict"
+        "{:<44} {:>5} {:>6} {:>6} {:>6} {:>7} {:>9} {:>5} {:>5} {:>7} {:>6} {:>6} {:>6} {:<12}",
+        "case",
+        "truth",
+        "T",
+        "r",
+        "SI",
+        "dphi",
+        "g2",
+        "bic",
+        "tric",
+        "NGI",
+        "NLI",
+        "S^",
+        "score",
+        "verdict"
     );
     for c in cases() {
         let cfg: SimConfig = parse(&c.toml, &c.name).expect("valid case config");
@@ -237,7 +256,7 @@ fn main() {
             1.0,
             &DiagnosisConfig {
                 loop_type: c.loop_type,
-                ..DiagnosisConfig::default()
+                ..DiagnosisConfig::with_design(design)
             },
         );
         let ix = &d.indices;
@@ -256,6 +275,8 @@ fn main() {
             }),
             f(ix.coupling.map(|i| i.result.bicoherence), 2),
             f(ix.coupling.map(|i| i.result.tricoherence), 2),
+            f(ix.nonlinearity.map(|i| i.result.ngi), 4),
+            f(ix.nonlinearity.map(|i| i.result.nli), 3),
             f(d.apparent_stiction.map(|a| a.width), 2),
             f(d.score, 2),
         ];
@@ -269,7 +290,7 @@ fn main() {
             );
         } else {
             println!(
-                "{:<44} {:>5} {:>6} {:>6} {:>6} {:>7} {:>9} {:>5} {:>5} {:>6} {:>6} {:<12}",
+                "{:<44} {:>5} {:>6} {:>6} {:>6} {:>7} {:>9} {:>5} {:>5} {:>7} {:>6} {:>6} {:>6} {:<12}",
                 c.name,
                 if c.stiction { "S" } else { "-" },
                 line[0],
@@ -281,6 +302,8 @@ fn main() {
                 line[6],
                 line[7],
                 line[8],
+                line[9],
+                line[10],
                 d.verdict.name()
             );
         }

@@ -131,6 +131,9 @@ enum Command {
         /// loop-type–specific test).
         #[arg(long, value_enum, default_value_t = LoopTypeArg::Auto)]
         loop_type: LoopTypeArg,
+        /// How the indices form the verdict (docs/diagnosis.md compares the designs).
+        #[arg(long, value_enum, default_value_t = DesignArg::Shipped)]
+        design: DesignArg,
         /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
@@ -210,6 +213,18 @@ enum Command {
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
     },
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
+enum DesignArg {
+    /// The shipped design.
+    Shipped,
+    /// Evidence score with the harmonic-coupling test.
+    CouplingScore,
+    /// (B) Evidence score with Choudhury et al.'s NGI/NLI test instead of the coupling test.
+    NgiScore,
+    /// (A) Choudhury et al.'s rule: nonlinear (NGI > 0.001, NLI > 0.01) and oscillating.
+    Choudhury,
 }
 
 #[derive(Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -322,6 +337,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Diagnose {
             files,
             loop_type,
+            design,
             json,
             evaluate,
             per_file,
@@ -331,6 +347,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         } => diagnose(
             files,
             loop_type,
+            design,
             json,
             evaluate.map(|dir| EvalArgs {
                 dir,
@@ -579,12 +596,21 @@ struct EvalArgs {
 fn diagnose(
     files: Vec<PathBuf>,
     loop_type: LoopTypeArg,
+    design: DesignArg,
     json: bool,
     evaluate: Option<EvalArgs>,
     ti: Option<f64>,
     pv_span: f64,
 ) -> Result<(), Failure> {
-    use stictiond::diagnosis::{self, evaluate as eval, report, DiagnosisConfig, LoopType};
+    use stictiond::diagnosis::{
+        self, evaluate as eval, report, Design, DiagnosisConfig, LoopType, SHIPPED_DESIGN,
+    };
+    let design = match design {
+        DesignArg::Shipped => SHIPPED_DESIGN,
+        DesignArg::CouplingScore => Design::CouplingScore,
+        DesignArg::NgiScore => Design::NgiScore,
+        DesignArg::Choudhury => Design::Choudhury,
+    };
     let forced = match loop_type {
         LoopTypeArg::Auto => None,
         LoopTypeArg::SelfRegulating => Some(LoopType::SelfRegulating),
@@ -610,8 +636,10 @@ fn diagnose(
         sources,
     }) = evaluate
     {
-        let ev = eval::evaluate(&dir, forced, &sources, |f| eprint!("\rdiagnosing {f:<70}"))
-            .map_err(fail)?;
+        let ev = eval::evaluate(&dir, forced, design, &sources, |f| {
+            eprint!("\rdiagnosing {f:<70}")
+        })
+        .map_err(fail)?;
         eprint!("\r{:<90}\r", "");
         if json {
             println!("{}", serde_json::to_string_pretty(&ev).unwrap_or_default());
@@ -632,7 +660,7 @@ fn diagnose(
         let cfg = DiagnosisConfig {
             loop_type: lt,
             hagglund,
-            ..DiagnosisConfig::default()
+            ..DiagnosisConfig::with_design(design)
         };
         let d = diagnosis::diagnose(&data.sp, &data.pv, &data.op, data.sample_time, &cfg);
         out.push((path.display().to_string(), d));

@@ -14,7 +14,7 @@
 //! pressure, temperature and quality loops), unless an override is given.
 
 use super::io::load;
-use super::{diagnose, Diagnosis, DiagnosisConfig, LoopType, Verdict};
+use super::{diagnose, Design, Diagnosis, DiagnosisConfig, LoopType, Verdict};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -209,19 +209,20 @@ pub struct Score {
     /// Loop-weighted balanced accuracy of each single index used alone (its stiction vote =
     /// stiction, anything else = not), and of the oscillation gate alone (oscillating = stiction),
     /// in the order of [`SINGLE`].
-    pub single: [Option<f64>; 5],
+    pub single: [Option<f64>; 6],
 }
 
 /// Names of the single-index scores in [`Score::single`].
-pub const SINGLE: [&str; 5] = [
+pub const SINGLE: [&str; 6] = [
     "oscillating",
     "curve fit",
     "Horch CCF",
     "2nd difference",
     "coupling",
+    "NGI/NLI",
 ];
 
-fn single_votes(d: &Diagnosis) -> [bool; 5] {
+fn single_votes(d: &Diagnosis) -> [bool; 6] {
     let ix = &d.indices;
     let s = |v: Option<super::Vote>| v == Some(super::Vote::Stiction);
     [
@@ -230,6 +231,7 @@ fn single_votes(d: &Diagnosis) -> [bool; 5] {
         s(ix.cross_correlation.map(|i| i.vote)),
         s(ix.second_difference.map(|i| i.vote)),
         s(ix.coupling.map(|i| i.vote)),
+        s(ix.nonlinearity.map(|i| i.vote)),
     ]
 }
 
@@ -249,6 +251,8 @@ pub struct Evaluation {
     pub data_dir: String,
     /// Loop-type override, if any.
     pub loop_type_override: Option<LoopType>,
+    /// How the verdicts were formed.
+    pub design: Design,
     /// Evaluated files.
     pub files: Vec<FileResult>,
     /// Left-out files.
@@ -312,7 +316,7 @@ fn score(source: &str, files: &[&FileResult]) -> Score {
         groups.insert(f.row.loop_group.clone());
     }
     let fm = fc.map(|r| r.map(|v| v as f64));
-    let mut single = [None; 5];
+    let mut single = [None; 6];
     for (k, out) in single.iter_mut().enumerate() {
         let mut m = [[0.0; 3]; 3];
         for f in files {
@@ -343,10 +347,11 @@ fn score(source: &str, files: &[&FileResult]) -> Score {
 /// Runs the diagnosis on every labelled, unflagged file of `dir` and scores it per source.
 /// `sources`: the sources to evaluate (empty: all); files of other sources are neither loaded nor
 /// diagnosed, so a held-out source stays unseen. `progress` is called with each file name before
-/// it is diagnosed.
+/// it is diagnosed. `design`: how the verdict is formed (the shipped one by default).
 pub fn evaluate(
     dir: &Path,
     loop_type_override: Option<LoopType>,
+    design: Design,
     sources: &[String],
     mut progress: impl FnMut(&str),
 ) -> Result<Evaluation, EvalError> {
@@ -396,7 +401,7 @@ pub fn evaluate(
         let loop_type = loop_type_override.unwrap_or_else(|| loop_type_of(&row));
         let cfg = DiagnosisConfig {
             loop_type,
-            ..DiagnosisConfig::default()
+            ..DiagnosisConfig::with_design(design)
         };
         let diagnosis = diagnose(&data.sp, &data.pv, &data.op, data.sample_time, &cfg);
         files.push(FileResult {
@@ -419,6 +424,7 @@ pub fn evaluate(
     Ok(Evaluation {
         data_dir: dir.display().to_string(),
         loop_type_override,
+        design,
         files,
         skipped,
         scores,
@@ -433,18 +439,30 @@ fn opt(v: Option<f64>) -> String {
 pub fn format_report(ev: &Evaluation, per_file: bool) -> String {
     use std::fmt::Write;
     let mut s = String::new();
+    let _ = writeln!(s, "design: {}", ev.design.name());
     if per_file {
         let _ = writeln!(
             s,
-            "{:<58} {:<11} {:<4} {:<13} {:>6} {:>7} {:>6} {:>6} {:>6} {:>6}",
-            "file", "label", "type", "verdict", "score", "T[s]", "SI", "|dphi|", "2nd", "coupl"
+            "{:<58} {:<11} {:<4} {:<13} {:>6} {:>7} {:>6} {:>6} {:>6} {:>6} {:>7} {:>6}",
+            "file",
+            "label",
+            "type",
+            "verdict",
+            "score",
+            "T[s]",
+            "SI",
+            "|dphi|",
+            "2nd",
+            "coupl",
+            "NGI",
+            "NLI"
         );
         for f in &ev.files {
             let d = &f.diagnosis;
             let ix = &d.indices;
             let _ = writeln!(
                 s,
-                "{:<58} {:<11} {:<4} {:<13} {:>6} {:>7} {:>6} {:>6} {:>6} {:>6}",
+                "{:<58} {:<11} {:<4} {:<13} {:>6} {:>7} {:>6} {:>6} {:>6} {:>6} {:>7} {:>6}",
                 f.row.file,
                 f.row.label,
                 match f.loop_type {
@@ -465,6 +483,10 @@ pub fn format_report(ev: &Evaluation, per_file: bool) -> String {
                     .map_or("-".into(), |i| format!("{:.3}", i.result.camel_gain)),
                 ix.coupling
                     .map_or("-".into(), |i| i.vote.name().to_string()),
+                ix.nonlinearity
+                    .map_or("-".into(), |i| format!("{:.4}", i.result.ngi)),
+                ix.nonlinearity
+                    .map_or("-".into(), |i| format!("{:.3}", i.result.nli)),
             );
         }
         let _ = writeln!(s);

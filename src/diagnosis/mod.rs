@@ -30,6 +30,7 @@
 //! [`Diagnoser`] for a daemon, which takes one sample at a time (O(1), no allocation) and runs the
 //! diagnosis on its window on request (no allocation either: every buffer is sized at construction).
 
+pub mod bicoherence;
 pub mod ccf;
 pub mod coupling;
 pub mod curve_fit;
@@ -47,6 +48,7 @@ use crate::analysis::signal::{detrend_into, std_dev, Correlator, Ring};
 use crate::compensator::Method;
 use serde::{Deserialize, Serialize};
 
+pub use bicoherence::{Bicoherence, Gaussianity};
 pub use ccf::CrossCorrelation;
 pub use coupling::{Coupling, HarmonicCoupling};
 pub use curve_fit::CurveFit;
@@ -68,6 +70,9 @@ pub const PHASE_WEIGHT: f64 = 1.0;
 /// formulation (not validated in the literature in this form) and loses power on noisy, irregular
 /// cycles.
 pub const COUPLING_WEIGHT: f64 = 0.5;
+/// Weight of Choudhury et al.'s (2004) NGI/NLI bicoherence test in the verdict score of design
+/// [`Design::NgiScore`] (pre-declared: 1, the weight of a literature test).
+pub const NGI_WEIGHT: f64 = 1.0;
 /// Score at or above which the verdict is *stiction* (at or below its negative: *no stiction*): a
 /// quarter of full agreement, fixed a priori.
 pub const SCORE_STICTION: f64 = 0.25;
@@ -202,6 +207,55 @@ impl Default for Thresholds {
     }
 }
 
+/// How the indices are combined into a verdict (the designs compared in docs/diagnosis.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Design {
+    /// Evidence score with our harmonic-coupling test (weights 1.5 / 1 / 0.5; commit bd7db83).
+    CouplingScore,
+    /// (B) Evidence score with Choudhury et al.'s NGI/NLI test in place of the coupling test
+    /// (+1 nonlinear, −1 linear, 0 non-Gaussian but NLI ≤ 0.01; weight [`NGI_WEIGHT`]).
+    NgiScore,
+    /// (A) Choudhury et al.'s own rule: *stiction* if the oscillating loop's control error is
+    /// nonlinear (NGI > 0.001 and NLI > 0.01), *no stiction* if it is linear (NGI ≤ 0.001) or does
+    /// not oscillate, *inconclusive* otherwise.
+    Choudhury,
+}
+
+/// The design the defaults use (chosen on the development set, docs/diagnosis.md).
+pub const SHIPPED_DESIGN: Design = Design::CouplingScore;
+
+impl Design {
+    /// Name as on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Design::CouplingScore => "coupling-score",
+            Design::NgiScore => "ngi-score",
+            Design::Choudhury => "choudhury",
+        }
+    }
+
+    /// Parses [`Design::name`].
+    pub fn parse(s: &str) -> Option<Design> {
+        [Design::CouplingScore, Design::NgiScore, Design::Choudhury]
+            .into_iter()
+            .find(|d| d.name() == s)
+    }
+
+    /// The evidence weights of the design ([`Design::Choudhury`] does not use them; it reports
+    /// the score of [`Design::NgiScore`]).
+    pub fn weights(self) -> EvidenceWeights {
+        match self {
+            Design::CouplingScore => EvidenceWeights::default(),
+            Design::NgiScore | Design::Choudhury => EvidenceWeights {
+                coupling: 0.0,
+                nonlinearity: NGI_WEIGHT,
+                ..EvidenceWeights::default()
+            },
+        }
+    }
+}
+
 /// How to diagnose.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct DiagnosisConfig {
@@ -209,6 +263,8 @@ pub struct DiagnosisConfig {
     pub loop_type: LoopType,
     /// Thresholds of the indices.
     pub thresholds: Thresholds,
+    /// How the verdict is formed.
+    pub design: Design,
     /// Weights of the indices in the verdict score.
     pub weights: EvidenceWeights,
     /// Hägglund's load detector on the control error, if its parameters are known (it is
@@ -216,12 +272,24 @@ pub struct DiagnosisConfig {
     pub hagglund: Option<HagglundConfig>,
 }
 
+impl DiagnosisConfig {
+    /// The default configuration with design `design` and its weights.
+    pub fn with_design(design: Design) -> DiagnosisConfig {
+        DiagnosisConfig {
+            design,
+            weights: design.weights(),
+            ..DiagnosisConfig::default()
+        }
+    }
+}
+
 impl Default for DiagnosisConfig {
     fn default() -> Self {
         DiagnosisConfig {
             loop_type: LoopType::SelfRegulating,
             thresholds: Thresholds::default(),
-            weights: EvidenceWeights::default(),
+            design: SHIPPED_DESIGN,
+            weights: SHIPPED_DESIGN.weights(),
             hagglund: None,
         }
     }
@@ -276,6 +344,8 @@ pub struct Indices {
     pub second_difference: Option<Index<SecondDifference>>,
     /// Harmonic phase coupling of the control error.
     pub coupling: Option<Index<HarmonicCoupling>>,
+    /// Choudhury et al. (2004) squared bicoherence of the control error: NGI and NLI.
+    pub nonlinearity: Option<Index<Bicoherence>>,
 }
 
 /// Weights of the indices in the verdict score.
@@ -289,6 +359,8 @@ pub struct EvidenceWeights {
     pub second_difference: f64,
     /// Harmonic coupling.
     pub coupling: f64,
+    /// NGI/NLI bicoherence test.
+    pub nonlinearity: f64,
 }
 
 impl Default for EvidenceWeights {
@@ -298,6 +370,7 @@ impl Default for EvidenceWeights {
             cross_correlation: PHASE_WEIGHT,
             second_difference: PHASE_WEIGHT,
             coupling: COUPLING_WEIGHT,
+            nonlinearity: 0.0,
         }
     }
 }
@@ -316,10 +389,11 @@ impl Indices {
                 w.second_difference,
             ),
             (self.coupling.map(|i| i.evidence), w.coupling),
+            (self.nonlinearity.map(|i| i.evidence), w.nonlinearity),
         ];
         let (mut sum, mut total) = (0.0, 0.0);
         for (e, wt) in items {
-            if let Some(e) = e {
+            if let Some(e) = e.filter(|_| wt > 0.0) {
                 sum += wt * e;
                 total += wt;
             }
@@ -331,7 +405,7 @@ impl Indices {
         }
     }
 
-    fn votes(&self) -> [Vote; 4] {
+    fn votes(&self) -> [Vote; 5] {
         [
             self.curve_fit.map_or(Vote::Undetermined, |i| i.vote),
             self.cross_correlation
@@ -339,6 +413,7 @@ impl Indices {
             self.second_difference
                 .map_or(Vote::Undetermined, |i| i.vote),
             self.coupling.map_or(Vote::Undetermined, |i| i.vote),
+            self.nonlinearity.map_or(Vote::Undetermined, |i| i.vote),
         ]
     }
 }
@@ -394,6 +469,7 @@ pub struct Workspace {
     corr: Correlator,
     cycles: CycleScratch,
     coupling: coupling::CouplingScratch,
+    bicoherence: bicoherence::BicoherenceScratch,
 }
 
 impl Workspace {
@@ -411,6 +487,7 @@ impl Workspace {
             corr: Correlator::new(c),
             cycles: CycleScratch::new(c),
             coupling: coupling::CouplingScratch::new(c),
+            bicoherence: bicoherence::BicoherenceScratch::new(),
         }
     }
 
@@ -492,6 +569,7 @@ pub fn diagnose_with(
             cross_correlation: None,
             second_difference: None,
             coupling: None,
+            nonlinearity: None,
         },
         apparent_stiction: None,
         recommendation: None,
@@ -613,6 +691,19 @@ pub fn diagnose_with(
             }
         });
 
+    d.indices.nonlinearity = bicoherence::bicoherence(&ws.e[..n], &mut ws.bicoherence).map(|b| {
+        let (vote, evidence) = match b.outcome {
+            Gaussianity::Nonlinear => (Vote::Stiction, 1.0),
+            Gaussianity::Linear => (Vote::NoStiction, -1.0),
+            Gaussianity::NonGaussian => (Vote::Undetermined, 0.0),
+        };
+        Index {
+            result: b,
+            vote,
+            evidence,
+        }
+    });
+
     let votes = d.indices.votes();
     let yes = votes.iter().filter(|&&v| v == Vote::Stiction).count();
     let no = votes.iter().filter(|&&v| v == Vote::NoStiction).count();
@@ -620,7 +711,13 @@ pub fn diagnose_with(
     d.reason = Reason::Votes;
     let (score, weight) = d.indices.score(&cfg.weights);
     d.score = Some(score);
-    d.verdict = if weight < MIN_EVIDENCE_WEIGHT {
+    d.verdict = if cfg.design == Design::Choudhury {
+        match d.indices.nonlinearity.map(|i| i.result.outcome) {
+            Some(Gaussianity::Nonlinear) => Verdict::Stiction,
+            Some(Gaussianity::Linear) => Verdict::NoStiction,
+            Some(Gaussianity::NonGaussian) | None => Verdict::Inconclusive,
+        }
+    } else if weight < MIN_EVIDENCE_WEIGHT {
         Verdict::Inconclusive
     } else if score >= t.score_stiction {
         Verdict::Stiction
@@ -787,6 +884,7 @@ mod tests {
             cross_correlation: None,
             second_difference: None,
             coupling: None,
+            nonlinearity: None,
         };
         assert_eq!(ix.score(&EvidenceWeights::default()), (0.0, 0.0));
         let fit = CurveFit {

@@ -54,7 +54,7 @@ pub fn format_table(entries: &[(String, Diagnosis)]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{:<40} {:<4} {:<13} {:>5} {:>9} {:>6} {:>15} {:>13} {:>10} {:>10} {:>10} {:>7}",
+        "{:<40} {:<4} {:<13} {:>5} {:>9} {:>6} {:>15} {:>13} {:>10} {:>10} {:>10} {:>10} {:>6} {:>7}",
         "loop",
         "type",
         "verdict",
@@ -66,6 +66,8 @@ pub fn format_table(entries: &[(String, Diagnosis)]) -> String {
         "SI",
         "|dphi|",
         "coupling",
+        "NGI",
+        "NLI",
         "S [%]"
     );
     for (name, d) in entries {
@@ -96,6 +98,12 @@ pub fn format_table(entries: &[(String, Diagnosis)]) -> String {
                 vote_mark(c.vote)
             )
         });
+        let (ngi, nli) = ix.nonlinearity.map_or(("-".into(), "-".into()), |b| {
+            (
+                format!("{:.4} {}", b.result.ngi, vote_mark(b.vote)),
+                format!("{:.3}", b.result.nli),
+            )
+        });
         let short = if name.chars().count() > 40 {
             let tail: String = name
                 .chars()
@@ -111,7 +119,7 @@ pub fn format_table(entries: &[(String, Diagnosis)]) -> String {
         };
         let _ = writeln!(
             s,
-            "{:<40} {:<4} {:<13} {:>5} {:>9} {:>6} {:>15} {:>13} {:>10} {:>10} {:>10} {:>7}",
+            "{:<40} {:<4} {:<13} {:>5} {:>9} {:>6} {:>15} {:>13} {:>10} {:>10} {:>10} {:>10} {:>6} {:>7}",
             short,
             match d.loop_type {
                 LoopType::SelfRegulating => "SR",
@@ -127,6 +135,8 @@ pub fn format_table(entries: &[(String, Diagnosis)]) -> String {
             si,
             phase,
             coupling,
+            ngi,
+            nli,
             d.apparent_stiction
                 .map_or("-".into(), |a| format!("{:.2}", a.width)),
         );
@@ -135,7 +145,8 @@ pub fn format_table(entries: &[(String, Diagnosis)]) -> String {
         s,
         "score: weighted evidence of the indices (-1 no stiction .. +1 stiction; decided at ±0.25); \
          index marks: S stiction, N no stiction, ? undetermined; \
-         |dphi|: Horch CCF phase (rad, SR loops), g: camel gain of PV's 2nd difference (INT loops)"
+         |dphi|: Horch CCF phase (rad, SR loops), g: camel gain of PV's 2nd difference (INT loops); \
+         NGI, NLI: Choudhury et al. 2004 bicoherence indices of the control error (nonlinear if NGI > 0.001 and NLI > 0.01)"
     );
     let mut first = true;
     for (name, d) in entries {
