@@ -58,8 +58,12 @@ pub const NGI_THRESHOLD: f64 = 0.001;
 pub const NLI_THRESHOLD: f64 = 0.01;
 /// Share of the largest and of the smallest bic² left out of the robust mean and std (book: 10 %).
 pub const TRIM: f64 = 0.10;
-/// ε of the bicoherence denominator, relative to the largest denominator in the principal domain.
-pub const EPSILON: f64 = 1e-5;
+/// ε of the bicoherence denominator, relative to the largest denominator in the principal domain:
+/// 10⁻¹², i.e. bins about 40 dB below the peak in each of the three spectral factors. (A first
+/// value, 10⁻⁵, suppressed every bin ≈ 17 dB below the peak in each factor — the denominator is
+/// cubic in power — and drove the mean bic² of narrow-band signals to ≈ 0 instead of the
+/// estimator's ≈ 1/K; see docs/diagnosis.md.)
+pub const EPSILON: f64 = 1e-12;
 
 const HALF: usize = SEGMENT / 2;
 
