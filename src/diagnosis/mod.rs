@@ -16,6 +16,10 @@
 //!    Horch's second-difference distribution test ([`distribution`]) for integrating loops.
 //! 4. **Nonlinearity** — harmonic phase coupling of the control error, after the bicoherence test of
 //!    Choudhury et al. (2004) ([`coupling`]).
+//! 5. **NGI/NLI** — Choudhury et al.'s (2004) squared bicoherence over the bifrequency plane with
+//!    their non-Gaussianity and nonlinearity indices ([`bicoherence`]). Reported for every
+//!    oscillating loop; it votes only in the designs [`Design::NgiScore`] and [`Design::Choudhury`],
+//!    which lost to the shipped one on the development set (docs/diagnosis.md).
 //!
 //! Each index votes stiction / no stiction / undetermined, and also gives a signed *evidence* in
 //! [−1, 1]: linear between its no-stiction threshold (−1) and its stiction threshold (+1), clamped.
