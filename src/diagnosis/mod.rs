@@ -882,6 +882,20 @@ mod tests {
     }
 
     #[test]
+    fn designs_parse_and_only_the_ngi_designs_let_ngi_vote() {
+        for d in [Design::CouplingScore, Design::NgiScore, Design::Choudhury] {
+            assert_eq!(Design::parse(d.name()), Some(d));
+        }
+        assert_eq!(Design::parse("bogus"), None);
+        let shipped = DiagnosisConfig::default();
+        assert_eq!(shipped.design, SHIPPED_DESIGN);
+        assert_eq!(shipped.weights.nonlinearity, 0.0);
+        let b = Design::NgiScore.weights();
+        assert_eq!((b.coupling, b.nonlinearity), (0.0, NGI_WEIGHT));
+        assert_eq!(b.curve_fit, SHAPE_WEIGHT);
+    }
+
+    #[test]
     fn score_is_the_weighted_mean_of_the_computed_indices() {
         let ix = Indices {
             curve_fit: None,
