@@ -100,71 +100,101 @@ pub struct LoopStatus {
     pub auto: Option<AutoStatus>,
 }
 
-struct LoopSlot {
-    cfg: LoopConfig,
+/// The last sample a loop accepted, as far as the tick needs it (the command answering it, the
+/// repeat check, the OP passed through when the loop goes stale).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Answered {
+    seq: u64,
+    timestamp_ns: u64,
+    op: f64,
+}
+
+impl Answered {
+    fn of(s: &OpSample) -> Answered {
+        Answered {
+            seq: s.seq,
+            timestamp_ns: s.timestamp_ns,
+            op: s.op,
+        }
+    }
+}
+
+/// The part of a loop that [`Engine::decide`] reads and writes every tick, kept small and stored
+/// contiguously (one `Vec` for all loops), so a tick of many loops streams through memory instead
+/// of striding over configuration and status-only data. The loop id and the pending sample live
+/// in their own dense `Vec`s for [`Engine::ingest`]; the rest is in [`LoopCold`].
+struct LoopHot {
     core: LoopCore,
-    method_code: u8,
-    pending: Option<OpSample>,
-    last_sample: Option<OpSample>,
     last: Decision,
+    last_sample: Option<Answered>,
+    quality_counts: [u64; 4],
+    auto: Option<Box<AutoLoop>>,
     ticks_since_sample: u32,
+    method_code: u8,
     stale: bool,
+}
+
+/// The part of a loop the tick touches only on rare paths (events, auto-mode actions, run-time
+/// changes) or never (status, reload).
+struct LoopCold {
+    cfg: LoopConfig,
     repeats: u64,
     stale_events: u64,
-    quality_counts: [u64; 4],
     last_logged_ns: [u64; EventKind::COUNT],
-    auto: Option<Box<AutoLoop>>,
     auto_logged_ns: u64,
 }
 
-impl LoopSlot {
-    fn new(cfg: &LoopConfig, position: usize) -> LoopSlot {
-        let auto = AutoLoop::for_loop(cfg, position);
-        // Auto mode owns the switch: compensation starts off and auto mode turns it on.
-        let core = LoopCore::new(
-            &cfg.compensator,
-            cfg.sample_time,
-            cfg.span(),
-            cfg.enabled && auto.is_none(),
-            cfg.enable_at_seq,
-        );
-        let last = core.pass_through(Quality::StaleInput);
-        LoopSlot {
-            cfg: cfg.clone(),
-            method_code: method_code_of(&cfg.compensator),
-            core,
-            pending: None,
-            last_sample: None,
-            last,
-            ticks_since_sample: 0,
-            stale: false,
-            repeats: 0,
-            stale_events: 0,
-            quality_counts: [0; 4],
-            last_logged_ns: [0; EventKind::COUNT],
-            auto,
-            auto_logged_ns: 0,
-        }
-    }
-
+impl LoopHot {
     /// Applies an auto-mode action to the core (bumpless: the compensator starts at phase 0, or
     /// f_k drops to 0, with the next sample).
-    fn auto_action(&mut self, action: &Action) {
+    fn auto_action(&mut self, cfg: &LoopConfig, action: &Action) {
         match action {
             Action::None => {}
             Action::SwitchOn(m) => {
-                self.core.set_method(m, self.cfg.sample_time);
+                self.core.set_method(m, cfg.sample_time);
                 self.core.set_enabled(true);
                 self.method_code = method_code_of(m);
             }
             Action::SwitchOff => {
-                self.core
-                    .set_method(&self.cfg.compensator, self.cfg.sample_time);
+                self.core.set_method(&cfg.compensator, cfg.sample_time);
                 self.core.set_enabled(false);
-                self.method_code = method_code_of(&self.cfg.compensator);
+                self.method_code = method_code_of(&cfg.compensator);
             }
         }
     }
+}
+
+/// A new loop's hot and cold parts.
+fn new_loop(cfg: &LoopConfig, position: usize) -> (LoopHot, LoopCold) {
+    let auto = AutoLoop::for_loop(cfg, position);
+    // Auto mode owns the switch: compensation starts off and auto mode turns it on.
+    let core = LoopCore::new(
+        &cfg.compensator,
+        cfg.sample_time,
+        cfg.span(),
+        cfg.enabled && auto.is_none(),
+        cfg.enable_at_seq,
+    );
+    let last = core.pass_through(Quality::StaleInput);
+    (
+        LoopHot {
+            method_code: method_code_of(&cfg.compensator),
+            core,
+            last,
+            last_sample: None,
+            quality_counts: [0; 4],
+            auto,
+            ticks_since_sample: 0,
+            stale: false,
+        },
+        LoopCold {
+            cfg: cfg.clone(),
+            repeats: 0,
+            stale_events: 0,
+            last_logged_ns: [0; EventKind::COUNT],
+            auto_logged_ns: 0,
+        },
+    )
 }
 
 /// Counters for the whole daemon.
@@ -200,12 +230,21 @@ pub enum ControlMsg {
 }
 
 /// All loops of one daemon.
+///
+/// Loop `i` (in configuration order) is `ids[i]`, `pending[i]`, `hot[i]` and `cold[i]`: a
+/// struct of arrays, split by how often the tick touches each part.
 pub struct Engine {
-    loops: Vec<LoopSlot>,
+    /// Loop ids, for the position check of [`Engine::ingest`] and the commands.
+    ids: Vec<u32>,
+    /// The newest sample received since the last tick, per loop.
+    pending: Vec<Option<OpSample>>,
+    hot: Vec<LoopHot>,
+    cold: Vec<LoopCold>,
     index: HashMap<u32, usize>,
     stale_ticks: u32,
     log_interval_ns: u64,
     commands: Vec<Command>,
+    oldest_good_op_ns: Option<u64>,
     events: Vec<LoopEvent>,
     auto_events: Vec<AutoEvent>,
     counters: EngineCounters,
@@ -215,11 +254,15 @@ impl Engine {
     /// An engine for a validated configuration.
     pub fn new(cfg: &DaemonConfig) -> Engine {
         let mut e = Engine {
-            loops: Vec::new(),
+            ids: Vec::new(),
+            pending: Vec::new(),
+            hot: Vec::new(),
+            cold: Vec::new(),
             index: HashMap::new(),
             stale_ticks: cfg.daemon.stale_ticks,
             log_interval_ns: (cfg.daemon.event_log_interval_s * 1e9) as u64,
             commands: Vec::new(),
+            oldest_good_op_ns: None,
             events: Vec::new(),
             auto_events: Vec::new(),
             counters: EngineCounters::default(),
@@ -235,60 +278,70 @@ impl Engine {
     pub fn reload(&mut self, cfg: &DaemonConfig) {
         self.stale_ticks = cfg.daemon.stale_ticks;
         self.log_interval_ns = (cfg.daemon.event_log_interval_s * 1e9) as u64;
-        let mut old: HashMap<u32, LoopSlot> = self.loops.drain(..).map(|s| (s.cfg.id, s)).collect();
+        let mut old: HashMap<u32, (LoopHot, LoopCold)> = self
+            .hot
+            .drain(..)
+            .zip(self.cold.drain(..))
+            .map(|(h, c)| (c.cfg.id, (h, c)))
+            .collect();
+        self.ids.clear();
+        self.pending.clear();
         for (position, lc) in cfg.loops.iter().enumerate() {
-            let slot = match old.remove(&lc.id) {
-                Some(mut s) => {
+            let (hot, cold) = match old.remove(&lc.id) {
+                Some((mut h, mut c)) => {
                     // Auto mode restarts if its settings changed or an operator had taken over;
                     // the core goes back to the configured method until auto mode acts again.
-                    let auto_restart = s.cfg.auto != lc.auto
-                        || s.cfg.sample_time != lc.sample_time
-                        || s.auto
+                    let auto_restart = c.cfg.auto != lc.auto
+                        || c.cfg.sample_time != lc.sample_time
+                        || h.auto
                             .as_ref()
                             .is_some_and(|a| a.machine().state() == AutoState::Manual);
-                    let was_auto = s.auto.is_some();
-                    if s.cfg.compensator != lc.compensator || s.cfg.sample_time != lc.sample_time {
-                        s.core.set_method(&lc.compensator, lc.sample_time);
-                        s.method_code = method_code_of(&lc.compensator);
+                    let was_auto = h.auto.is_some();
+                    if c.cfg.compensator != lc.compensator || c.cfg.sample_time != lc.sample_time {
+                        h.core.set_method(&lc.compensator, lc.sample_time);
+                        h.method_code = method_code_of(&lc.compensator);
                     }
-                    if s.cfg.enabled != lc.enabled {
-                        s.core.set_enabled(lc.enabled);
+                    if c.cfg.enabled != lc.enabled {
+                        h.core.set_enabled(lc.enabled);
                     }
                     if auto_restart {
-                        s.auto = AutoLoop::for_loop(lc, position);
-                        if was_auto || s.auto.is_some() {
-                            s.core.set_method(&lc.compensator, lc.sample_time);
-                            s.core.set_enabled(lc.enabled && s.auto.is_none());
-                            s.method_code = method_code_of(&lc.compensator);
+                        h.auto = AutoLoop::for_loop(lc, position);
+                        if was_auto || h.auto.is_some() {
+                            h.core.set_method(&lc.compensator, lc.sample_time);
+                            h.core.set_enabled(lc.enabled && h.auto.is_none());
+                            h.method_code = method_code_of(&lc.compensator);
                         }
                     }
-                    s.cfg = lc.clone();
-                    s
+                    c.cfg = lc.clone();
+                    (h, c)
                 }
-                None => LoopSlot::new(lc, position),
+                None => new_loop(lc, position),
             };
-            self.loops.push(slot);
+            self.ids.push(lc.id);
+            self.pending.push(None);
+            self.hot.push(hot);
+            self.cold.push(cold);
         }
         self.index = self
-            .loops
+            .ids
             .iter()
             .enumerate()
-            .map(|(i, s)| (s.cfg.id, i))
+            .map(|(i, &id)| (id, i))
             .collect();
-        self.commands = Vec::with_capacity(self.loops.len());
-        self.events = Vec::with_capacity(self.loops.len() * 2 + 16);
-        self.auto_events = Vec::with_capacity(self.loops.len() + 16);
+        self.commands = Vec::with_capacity(self.ids.len());
+        self.events = Vec::with_capacity(self.ids.len() * 2 + 16);
+        self.auto_events = Vec::with_capacity(self.ids.len() + 16);
         self.counters.reloads += 1;
     }
 
     /// Number of loops.
     pub fn len(&self) -> usize {
-        self.loops.len()
+        self.ids.len()
     }
 
     /// Whether there are no loops.
     pub fn is_empty(&self) -> bool {
-        self.loops.is_empty()
+        self.ids.is_empty()
     }
 
     /// Takes in one received OP sample (the newest per loop wins within a tick). `position` is the
@@ -296,8 +349,8 @@ impl Engine {
     /// is a direct index.
     #[inline]
     pub fn ingest(&mut self, position: usize, s: &OpSample) {
-        let idx = match self.loops.get(position) {
-            Some(slot) if slot.cfg.id == s.loop_id => position,
+        let idx = match self.ids.get(position) {
+            Some(&id) if id == s.loop_id => position,
             _ => match self.index.get(&s.loop_id) {
                 Some(&i) => i,
                 None => {
@@ -306,25 +359,28 @@ impl Engine {
                 }
             },
         };
-        self.loops[idx].pending = Some(*s);
+        self.pending[idx] = Some(*s);
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn event(
         events: &mut Vec<LoopEvent>,
-        slot: &mut LoopSlot,
+        cold: &mut LoopCold,
+        loop_id: u32,
+        seq: Option<u64>,
         kind: EventKind,
         now_ns: u64,
         interval: u64,
         op: f64,
     ) {
-        let last = &mut slot.last_logged_ns[kind.index()];
+        let last = &mut cold.last_logged_ns[kind.index()];
         if *last == 0 || now_ns.saturating_sub(*last) >= interval {
             *last = now_ns.max(1);
             if events.len() < events.capacity() {
                 events.push(LoopEvent {
-                    loop_id: slot.cfg.id,
+                    loop_id,
                     kind,
-                    seq: slot.core.last_seq().unwrap_or(0),
+                    seq: seq.unwrap_or(0),
                     op,
                 });
             }
@@ -332,27 +388,30 @@ impl Engine {
     }
 
     /// Applies an auto-mode step to the loop and queues its event (assessments rate-limited).
+    #[allow(clippy::too_many_arguments)]
     fn auto_step(
         auto_events: &mut Vec<AutoEvent>,
-        slot: &mut LoopSlot,
+        hot: &mut LoopHot,
+        cold: &mut LoopCold,
+        loop_id: u32,
         step: &Step,
         seq: u64,
         now_ns: u64,
         interval: u64,
     ) {
-        slot.auto_action(&step.action);
-        let (Some(kind), Some(auto)) = (step.event, slot.auto.as_deref()) else {
+        hot.auto_action(&cold.cfg, &step.action);
+        let (Some(kind), Some(auto)) = (step.event, hot.auto.as_deref()) else {
             return;
         };
         if kind == AutoEventKind::Assessed {
-            if slot.auto_logged_ns != 0 && now_ns.saturating_sub(slot.auto_logged_ns) < interval {
+            if cold.auto_logged_ns != 0 && now_ns.saturating_sub(cold.auto_logged_ns) < interval {
                 return;
             }
-            slot.auto_logged_ns = now_ns.max(1);
+            cold.auto_logged_ns = now_ns.max(1);
         }
         if auto_events.len() < auto_events.capacity() {
             auto_events.push(AutoEvent {
-                loop_id: slot.cfg.id,
+                loop_id,
                 seq,
                 kind,
                 status: auto.status(),
@@ -362,15 +421,30 @@ impl Engine {
 
     /// Steps every loop once and returns the commands to publish. `now_ns` stamps the commands.
     pub fn decide(&mut self, now_ns: u64) -> &[Command] {
-        self.commands.clear();
-        self.events.clear();
-        self.auto_events.clear();
-        let interval = self.log_interval_ns;
+        let Engine {
+            ids,
+            pending,
+            hot,
+            cold,
+            stale_ticks,
+            log_interval_ns,
+            commands,
+            oldest_good_op_ns,
+            events,
+            auto_events,
+            ..
+        } = self;
+        commands.clear();
+        events.clear();
+        auto_events.clear();
+        let (stale_ticks, interval) = (*stale_ticks, *log_interval_ns);
+        let mut oldest = u64::MAX;
         let mut assess_budget = AUTO_ASSESSMENTS_PER_TICK;
-        for slot in &mut self.loops {
-            let fresh = match slot.pending.take() {
+        for (i, (slot, pending)) in hot.iter_mut().zip(pending.iter_mut()).enumerate() {
+            let id = ids[i];
+            let fresh = match pending.take() {
                 Some(s) if slot.last_sample.is_some_and(|p| p.seq == s.seq) => {
-                    slot.repeats += 1;
+                    cold[i].repeats += 1;
                     None
                 }
                 other => other,
@@ -380,51 +454,33 @@ impl Engine {
                     let before = slot.core.counters();
                     let d = slot.core.on_sample(s.seq, s.op);
                     let after = slot.core.counters();
-                    if after.non_finite > before.non_finite
-                        || after.out_of_range > before.out_of_range
-                    {
-                        Self::event(
-                            &mut self.events,
-                            slot,
-                            EventKind::BadInput,
-                            now_ns,
-                            interval,
-                            s.op,
-                        );
-                    }
-                    if after.seq_backwards > before.seq_backwards {
-                        Self::event(
-                            &mut self.events,
-                            slot,
-                            EventKind::SeqBackwards,
-                            now_ns,
-                            interval,
-                            s.op,
-                        );
-                    }
-                    if after.seq_missed > before.seq_missed {
-                        Self::event(
-                            &mut self.events,
-                            slot,
-                            EventKind::SeqGap,
-                            now_ns,
-                            interval,
-                            s.op,
-                        );
-                    }
-                    if slot.stale {
-                        slot.stale = false;
-                        Self::event(
-                            &mut self.events,
-                            slot,
-                            EventKind::Recovered,
-                            now_ns,
-                            interval,
-                            s.op,
-                        );
+                    let seq = slot.core.last_seq();
+                    let backwards = after.seq_backwards > before.seq_backwards;
+                    let bad = after.non_finite > before.non_finite
+                        || after.out_of_range > before.out_of_range;
+                    let gap = after.seq_missed > before.seq_missed;
+                    if bad || backwards || gap || slot.stale {
+                        let c = &mut cold[i];
+                        if bad {
+                            let k = EventKind::BadInput;
+                            Self::event(events, c, id, seq, k, now_ns, interval, s.op);
+                        }
+                        if backwards {
+                            let k = EventKind::SeqBackwards;
+                            Self::event(events, c, id, seq, k, now_ns, interval, s.op);
+                        }
+                        if gap {
+                            let k = EventKind::SeqGap;
+                            Self::event(events, c, id, seq, k, now_ns, interval, s.op);
+                        }
+                        if slot.stale {
+                            slot.stale = false;
+                            let k = EventKind::Recovered;
+                            Self::event(events, c, id, seq, k, now_ns, interval, s.op);
+                        }
                     }
                     if let Some(auto) = slot.auto.as_deref_mut() {
-                        let step = if after.seq_backwards > before.seq_backwards {
+                        let step = if backwards {
                             auto.on_interruption()
                         } else if d.quality == Quality::Good {
                             let r = auto.on_sample(s.sp, s.pv, s.op, d.u, assess_budget > 0);
@@ -435,39 +491,31 @@ impl Engine {
                         } else {
                             Step::NONE
                         };
-                        Self::auto_step(
-                            &mut self.auto_events,
-                            slot,
-                            &step,
-                            s.seq,
-                            now_ns,
-                            interval,
-                        );
+                        let c = &mut cold[i];
+                        Self::auto_step(auto_events, slot, c, id, &step, s.seq, now_ns, interval);
                     }
                     slot.ticks_since_sample = 0;
-                    slot.last_sample = Some(s);
-                    (d, s)
+                    let a = Answered::of(&s);
+                    slot.last_sample = Some(a);
+                    (d, a)
                 }
                 None => {
                     slot.ticks_since_sample = slot.ticks_since_sample.saturating_add(1);
                     let prev = slot.last_sample.unwrap_or_default();
-                    if slot.ticks_since_sample >= self.stale_ticks {
+                    if slot.ticks_since_sample >= stale_ticks {
                         if !slot.stale {
                             slot.stale = true;
-                            slot.stale_events += 1;
-                            Self::event(
-                                &mut self.events,
-                                slot,
-                                EventKind::Stale,
-                                now_ns,
-                                interval,
-                                prev.op,
-                            );
+                            let c = &mut cold[i];
+                            c.stale_events += 1;
+                            let (k, seq) = (EventKind::Stale, slot.core.last_seq());
+                            Self::event(events, c, id, seq, k, now_ns, interval, prev.op);
                             if let Some(auto) = slot.auto.as_deref_mut() {
                                 let step = auto.on_interruption();
                                 Self::auto_step(
-                                    &mut self.auto_events,
+                                    auto_events,
                                     slot,
+                                    c,
+                                    id,
                                     &step,
                                     prev.seq,
                                     now_ns,
@@ -484,21 +532,32 @@ impl Engine {
             };
             slot.last = decision;
             slot.quality_counts[decision.quality as usize] += 1;
-            self.commands
-                .push(command(slot, &decision, &answered, now_ns));
+            if decision.quality == Quality::Good && answered.timestamp_ns != 0 {
+                oldest = oldest.min(answered.timestamp_ns);
+            }
+            commands.push(command(id, slot, &decision, &answered, now_ns));
         }
-        &self.commands
+        *oldest_good_op_ns = (oldest != u64::MAX).then_some(oldest);
+        commands
+    }
+
+    /// The oldest OP timestamp among the good commands of the last [`Engine::decide`] (`None` if
+    /// it made none, or none answered a timestamped sample). The tick thread records "command
+    /// published − this" once per tick as its OP → command latency: for one loop that loop's
+    /// latency, for many the worst loop's.
+    pub fn oldest_good_op_ns(&self) -> Option<u64> {
+        self.oldest_good_op_ns
     }
 
     /// Final commands for shutdown: compensation bypassed, u = the last OP of each loop.
     pub fn bypass(&mut self, now_ns: u64) -> &[Command] {
         self.commands.clear();
-        for slot in &mut self.loops {
+        for (&id, slot) in self.ids.iter().zip(self.hot.iter_mut()) {
             let d = slot.core.pass_through(Quality::Bypass);
             slot.last = d;
             slot.quality_counts[Quality::Bypass as usize] += 1;
             let answered = slot.last_sample.unwrap_or_default();
-            self.commands.push(command(slot, &d, &answered, now_ns));
+            self.commands.push(command(id, slot, &d, &answered, now_ns));
         }
         &self.commands
     }
@@ -520,20 +579,20 @@ impl Engine {
             self.counters.control_rejected += 1;
             return Err(format!("no loop with id {loop_id}"));
         };
-        let slot = &mut self.loops[i];
+        let (slot, cold) = (&mut self.hot[i], &mut self.cold[i]);
         match msg {
             ControlMsg::SetEnabled { on, .. } => {
                 slot.core.set_enabled(*on);
-                slot.cfg.enabled = *on;
+                cold.cfg.enabled = *on;
             }
             ControlMsg::SetMethod { method, .. } => {
                 if let Err((k, r)) = method.validate() {
                     self.counters.control_rejected += 1;
                     return Err(format!("compensator.{k}: {r}"));
                 }
-                slot.core.set_method(method, slot.cfg.sample_time);
+                slot.core.set_method(method, cold.cfg.sample_time);
                 slot.method_code = method_code_of(method);
-                slot.cfg.compensator = method.clone();
+                cold.cfg.compensator = method.clone();
             }
         }
         // The operator takes the loop over: auto mode stops acting on it until a reload.
@@ -549,42 +608,67 @@ impl Engine {
         self.counters
     }
 
-    /// Writes the status of every loop into `out` (reusing its allocations where possible).
+    /// Writes the status of every loop into `out`, field by field in place (its strings are
+    /// rewritten only when the name or method changed, so a snapshot allocates nothing after the
+    /// first).
     pub fn status_into(&self, out: &mut Vec<LoopStatus>) {
-        out.truncate(self.loops.len());
-        for (i, slot) in self.loops.iter().enumerate() {
-            let st = LoopStatus {
-                id: slot.cfg.id,
-                name: String::new(),
-                method: String::new(),
-                enabled: slot.core.enabled(),
-                last_seq: slot.last_sample.map(|s| s.seq),
-                last_op: slot.last_sample.map(|s| s.op).unwrap_or(f64::NAN),
-                last_u: slot.last.u,
-                last_fk: slot.last.fk,
-                quality: slot.last.quality,
-                ticks_since_sample: slot.ticks_since_sample,
-                counters: slot.core.counters(),
-                repeats: slot.repeats,
-                stale_events: slot.stale_events,
-                quality_counts: slot.quality_counts,
-                auto: slot.auto.as_ref().map(|a| a.status()),
-            };
-            if i < out.len() {
-                let (name, method) = (
-                    std::mem::take(&mut out[i].name),
-                    std::mem::take(&mut out[i].method),
-                );
-                out[i] = st;
-                out[i].name = name;
-                out[i].method = method;
-            } else {
-                out.push(st);
+        self.status_range_into(out, 0..self.len());
+    }
+
+    /// Like [`Engine::status_into`] for the loops at positions `range` only (clamped to the loop
+    /// count), so a large configuration's status can be refreshed a part per tick. `out` must
+    /// already hold one entry per loop (from a [`Engine::status_into`] since the last reload);
+    /// if it does not, every loop is written.
+    pub fn status_range_into(&self, out: &mut Vec<LoopStatus>, range: std::ops::Range<usize>) {
+        let n = self.ids.len();
+        let range = if out.len() == n {
+            range.start.min(n)..range.end.min(n)
+        } else {
+            out.truncate(n);
+            0..n
+        };
+        for i in range {
+            let (slot, cold) = (&self.hot[i], &self.cold[i]);
+            if i == out.len() {
+                out.push(LoopStatus {
+                    id: 0,
+                    name: String::new(),
+                    method: String::new(),
+                    enabled: false,
+                    last_seq: None,
+                    last_op: f64::NAN,
+                    last_u: f64::NAN,
+                    last_fk: f64::NAN,
+                    quality: Quality::StaleInput,
+                    ticks_since_sample: 0,
+                    counters: Counters::default(),
+                    repeats: 0,
+                    stale_events: 0,
+                    quality_counts: [0; 4],
+                    auto: None,
+                });
             }
             let o = &mut out[i];
-            if o.name != slot.cfg.name {
+            o.id = self.ids[i];
+            o.enabled = slot.core.enabled();
+            o.last_seq = slot.last_sample.map(|s| s.seq);
+            o.last_op = slot.last_sample.map(|s| s.op).unwrap_or(f64::NAN);
+            o.last_u = slot.last.u;
+            o.last_fk = slot.last.fk;
+            o.quality = slot.last.quality;
+            o.ticks_since_sample = slot.ticks_since_sample;
+            o.counters = slot.core.counters();
+            o.repeats = cold.repeats;
+            o.stale_events = cold.stale_events;
+            o.quality_counts = slot.quality_counts;
+            // Most loops have no auto mode: leave their `None` alone rather than rewrite the whole
+            // (large) option.
+            if slot.auto.is_some() || o.auto.is_some() {
+                o.auto = slot.auto.as_ref().map(|a| a.status());
+            }
+            if o.name != cold.cfg.name {
                 o.name.clear();
-                o.name.push_str(&slot.cfg.name);
+                o.name.push_str(&cold.cfg.name);
             }
             if o.method != slot.core.method().name() {
                 o.method.clear();
@@ -594,9 +678,15 @@ impl Engine {
     }
 }
 
-fn command(slot: &LoopSlot, d: &Decision, answered: &OpSample, now_ns: u64) -> Command {
+fn command(
+    loop_id: u32,
+    slot: &LoopHot,
+    d: &Decision,
+    answered: &Answered,
+    now_ns: u64,
+) -> Command {
     Command {
-        loop_id: slot.cfg.id,
+        loop_id,
         quality: d.quality as u8,
         method: slot.method_code,
         enabled: slot.core.enabled() as u8,
