@@ -10,6 +10,7 @@
 //! | `ns/cmd`         | publish-subscribe| `[Command]` + [`BatchHeader`] | daemon → plant   |
 //! | `ns/cmd/ready`   | event            | –                             | daemon → plant   |
 //! | `ns/ctl`         | request-response | [`ControlRequest`] → `[u8]`   | tools ↔ daemon   |
+//! | `ns/ctl/ready`   | event            | –                             | tools → daemon   |
 //!
 //! A batch carries one element per loop, so one daemon can serve many loops (10 000 in one batch is
 //! 480 kB of shared memory) through two services. Latest-value semantics: each side drains its
@@ -202,6 +203,16 @@ pub type CtlService = request_response::PortFactory<ipc::Service, ControlRequest
 /// Largest number of publishers/subscribers per service (daemon, plant, tools, restarts in flight).
 const MAX_PORTS: usize = 8;
 
+/// Largest number of control clients (`stictiond status`/`ctl` processes) at once.
+const MAX_CONTROL_CLIENTS: usize = 4;
+
+/// How many connections to peers that went away a port keeps while they still hold unread data
+/// (iceoryx2's default is 128). Each slot is a few KiB of heap in every port, initialised when the
+/// port is created, so the default cost about 0.5 MiB of resident memory per subscriber and
+/// server. The daemon drains every port each tick, so a handful is plenty; on overflow iceoryx2
+/// drops the oldest expired connection (with a warning) and its unread, by then outdated, data.
+const EXPIRED_CONNECTION_BUFFER: usize = 8;
+
 impl Channel {
     /// A channel in `namespace`, with iceoryx2 resources named with `prefix` (if given; the
     /// [`PREFIX_ENV`] environment variable overrides it), under iceoryx2's default root path.
@@ -218,6 +229,18 @@ impl Channel {
         root_path: Option<&std::path::Path>,
     ) -> Result<Channel, IpcError> {
         let mut config = Config::default();
+        config
+            .defaults
+            .publish_subscribe
+            .subscriber_expired_connection_buffer = EXPIRED_CONNECTION_BUFFER;
+        config
+            .defaults
+            .request_response
+            .server_expired_connection_buffer = EXPIRED_CONNECTION_BUFFER;
+        config
+            .defaults
+            .request_response
+            .client_expired_connection_buffer = EXPIRED_CONNECTION_BUFFER;
         let env_prefix = std::env::var(PREFIX_ENV).ok();
         if let Some(p) = env_prefix.as_deref().or(prefix) {
             config.global.prefix = FileName::new(p.as_bytes()).map_err(|e| err("prefix", e))?;
@@ -297,11 +320,21 @@ impl Channel {
             .map_err(|e| err("open event service", e))
     }
 
-    /// The control service.
+    /// The control service: one request at a time per client, answered by one response.
+    ///
+    /// The limits are what `stictiond status`/`ctl` need. They matter because a server
+    /// preallocates, on its heap, a reference counter for every response it could have in flight
+    /// in each of its up to 255 resizable segments: clients × 2 × active requests × (response
+    /// buffer + borrowed + loaned responses). iceoryx2's defaults (8 × 2 × 4 × 6 = 384) made that
+    /// 0.78 MiB, resident from the start; these (4 × 2 × 2 × 3 = 48) make it 98 KiB.
     pub fn ctl_service(&self, node: &Node<ipc::Service>) -> Result<CtlService, IpcError> {
         node.service_builder(&self.name("ctl")?)
             .request_response::<ControlRequest, [u8]>()
-            .max_clients(MAX_PORTS)
+            .max_clients(MAX_CONTROL_CLIENTS)
+            .max_active_requests_per_client(2)
+            .max_loaned_requests(1)
+            .max_response_buffer_size(1)
+            .max_borrowed_responses_per_pending_response(1)
             .max_servers(2)
             .max_nodes(2 * MAX_PORTS)
             .open_or_create()
@@ -339,15 +372,38 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> BatchPublisher<T> {
 }
 
 /// Builds a batch publisher on `service` with room for `max_items` per batch, notifying on `events`.
+/// A larger batch grows its shared memory (in power-of-two steps).
 pub fn batch_publisher<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
     service: &publish_subscribe::PortFactory<ipc::Service, [T], BatchHeader>,
     events: &EventService,
     max_items: usize,
 ) -> Result<BatchPublisher<T>, IpcError> {
+    batch_publisher_with(service, events, max_items, AllocationStrategy::PowerOfTwo)
+}
+
+/// Like [`batch_publisher`], but a batch of more than `max_items` fails instead of growing the
+/// shared memory. A growable publisher preallocates, on its heap, bookkeeping for all 255
+/// segments it might grow to (about 0.4 MiB with the services' limits, resident from the start);
+/// a fixed one has one segment. For a sender whose batch size is known (the daemon: one command
+/// per configured loop, its ports reopened when a reload adds loops).
+pub fn fixed_batch_publisher<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    service: &publish_subscribe::PortFactory<ipc::Service, [T], BatchHeader>,
+    events: &EventService,
+    max_items: usize,
+) -> Result<BatchPublisher<T>, IpcError> {
+    batch_publisher_with(service, events, max_items, AllocationStrategy::Static)
+}
+
+fn batch_publisher_with<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    service: &publish_subscribe::PortFactory<ipc::Service, [T], BatchHeader>,
+    events: &EventService,
+    max_items: usize,
+    strategy: AllocationStrategy,
+) -> Result<BatchPublisher<T>, IpcError> {
     let publisher = service
         .publisher_builder()
         .initial_max_slice_len(max_items.max(1))
-        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .allocation_strategy(strategy)
         .max_loaned_samples(2)
         .create()
         .map_err(|e| err("create publisher", e))?;
@@ -474,5 +530,25 @@ mod tests {
         assert_eq!(got[1].1.seq, 9);
         drop((publ, sub, ev, svc, node));
         assert!(remove_prefix_files(&format!("t{}_", std::process::id())) >= 1);
+    }
+
+    #[test]
+    fn fixed_batch_publisher_refuses_a_larger_batch() {
+        let prefix = format!("f{}_", std::process::id());
+        let ch = Channel::new("unit_fixed", Some(&prefix)).unwrap();
+        let node = ch.node("unit_fixed").unwrap();
+        let svc = ch.cmd_service(&node).unwrap();
+        let ev = ch.event_service(&node, "cmd/ready").unwrap();
+        let sub = svc.subscriber_builder().create().unwrap();
+        let mut publ = fixed_batch_publisher(&svc, &ev, 3).unwrap();
+        let items = [Command::default(); 3];
+        publ.send(&items).unwrap();
+        publ.send(&items[..1]).unwrap();
+        assert!(publ.send(&[Command::default(); 4]).is_err());
+        let mut n = 0;
+        assert_eq!(drain(&sub, |_, _, _| n += 1).unwrap().batches, 2);
+        assert_eq!(n, 4);
+        drop((publ, sub, ev, svc, node));
+        remove_prefix_files(&prefix);
     }
 }

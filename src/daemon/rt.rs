@@ -118,6 +118,20 @@ pub fn set_timer_slack(ns: u64) -> RtOutcome {
     }
 }
 
+/// Returns the free memory of every malloc arena to the OS (glibc's `malloc_trim(0)`; nothing on
+/// other C libraries). Creating iceoryx2 nodes and ports allocates about 1 MiB per thread that is
+/// freed again at once (listing every node directory of the iceoryx2 root, for the dead-node
+/// cleanup, is most of it; it grows with the number of node directories there), and glibc keeps
+/// those pages resident in the thread's arena. The daemon calls this once per thread after its
+/// set-up, never in the steady state (it walks and locks every arena).
+pub fn release_free_heap() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim has no preconditions; it only returns free pages to the OS.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+}
+
 /// Resident set size of this process, bytes (from /proc/self/statm), if readable.
 pub fn resident_bytes() -> Option<u64> {
     let statm = std::fs::read_to_string("/proc/self/statm").ok()?;
