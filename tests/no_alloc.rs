@@ -231,7 +231,7 @@ fn counter_catches_an_allocation_in_the_loop() {
 #[test]
 fn daemon_engine_tick_does_not_allocate() {
     use stictiond::daemon::engine::{Engine, EventKind};
-    use stictiond::daemon::status::{new_histogram, Shared};
+    use stictiond::daemon::status::{Shared, TickTimings};
     use stictiond::ipc::OpSample;
 
     const LOOPS: usize = 40;
@@ -249,8 +249,7 @@ fn daemon_engine_tick_does_not_allocate() {
     let mut engine = Engine::new(&cfg);
     let mut seqs = [0u64; LOOPS];
     let mut batch = [OpSample::default(); LOOPS + 1];
-    let mut exec = new_histogram();
-    let mut op_to_cmd = new_histogram();
+    let mut timings = TickTimings::default();
     let mut shared = Shared::default();
 
     // One tick of the daemon, `t` choosing which paths the samples take.
@@ -305,19 +304,21 @@ fn daemon_engine_tick_does_not_allocate() {
             for c in commands {
                 if c.quality == 0 && c.op_timestamp_ns != 0 {
                     *good += 1;
-                    op_to_cmd.saturating_record(now - c.op_timestamp_ns);
                 }
+            }
+            if let Some(op_ns) = engine.oldest_good_op_ns() {
+                timings.op_to_cmd.record(now - op_ns);
             }
             for ev in engine.events() {
                 seen[ev.kind as usize] += 1;
             }
-            exec.saturating_record(1 + t % 5000);
-            if t.is_multiple_of(100) {
-                // What the tick thread's `publish_snapshot` does every 100 ms.
-                shared.exec.reset();
-                let _ = shared.exec.add(&exec);
-                shared.op_to_cmd.reset();
-                let _ = shared.op_to_cmd.add(&op_to_cmd);
+            timings.latency.record(1 + t % 700);
+            timings.exec.record(1 + t % 5000);
+            // What the tick thread's `publish_snapshot` does every 100 ms; none for 2000 ticks
+            // out of every 10 000 (as when the status lock stays busy), so the recorders spill.
+            let no_snapshot = (5_000..7_000).contains(&(t % 10_000));
+            if t.is_multiple_of(100) && !no_snapshot {
+                timings.replay_into(shared);
                 shared.engine = engine.counters();
                 engine.status_into(&mut shared.loops);
             }

@@ -2,10 +2,9 @@
 
 use super::engine::{ControlMsg, Engine, EventKind};
 use super::rt::{self, now_ns, RtOutcome};
-use super::status::{new_histogram, Shared, TickCounters};
+use super::status::{Shared, TickCounters, TickTimings};
 use crate::config::{DaemonConfig, Trigger};
 use crate::ipc::{self, BatchPublisher, Channel, Command, OpSample};
-use hdrhistogram::Histogram;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError};
 use std::sync::{Arc, Mutex};
@@ -40,6 +39,11 @@ pub struct TickSetup {
 
 /// How often the status snapshot is refreshed, ns.
 const SNAPSHOT_INTERVAL_NS: u64 = 100_000_000;
+/// A large configuration's per-loop status is refreshed a part per tick, at least this many loops
+/// at a time, so that every loop is refreshed once per [`SNAPSHOT_INTERVAL_NS`] (or per tick, if
+/// the period is longer) without one long burst in the tick thread: writing the status of 10 000
+/// loops at once takes about 1.5 ms on the benchmark machine.
+const STATUS_CHUNK_MIN: usize = 256;
 /// Longest single sleep, so a shutdown request is seen promptly even with a long tick period.
 const MAX_SLEEP_NS: u64 = 50_000_000;
 
@@ -68,7 +72,9 @@ fn open_ports(channel: &Channel, loops: usize) -> Result<Ports, ipc::IpcError> {
         .map_err(|e| ipc::IpcError(format!("create listener: {e:?}")))?;
     let cmd = channel.cmd_service(&node)?;
     let cmd_events = channel.event_service(&node, "cmd/ready")?;
-    let cmd_pub = ipc::batch_publisher(&cmd, &cmd_events, loops)?;
+    // One command per configured loop: a fixed-size publisher (a reload that adds loops reopens
+    // the ports).
+    let cmd_pub = ipc::fixed_batch_publisher(&cmd, &cmd_events, loops)?;
     Ok(Ports {
         _node: node,
         op_sub,
@@ -106,9 +112,8 @@ fn apply_realtime(cfg: &DaemonConfig) -> Vec<String> {
 
 struct Timing {
     period_ns: u64,
-    latency: Histogram<u64>,
-    exec: Histogram<u64>,
-    op_to_cmd: Histogram<u64>,
+    /// Values since the last snapshot, replayed into the shared histograms at the snapshot.
+    values: TickTimings,
     counters: TickCounters,
 }
 
@@ -138,16 +143,17 @@ pub fn run(setup: TickSetup) {
         }
     };
     let mut engine = Engine::new(&cfg);
+    // The set-up's temporary allocations are freed; give their pages back before ticking.
+    rt::release_free_heap();
     let mut t = Timing {
         period_ns: period_ns(&cfg),
-        latency: new_histogram(),
-        exec: new_histogram(),
-        op_to_cmd: new_histogram(),
+        values: TickTimings::default(),
         counters: TickCounters::default(),
     };
     let mut watchdog_every_ns = watchdog_interval_ns();
     let mut last_watchdog = 0u64;
     let mut last_snapshot = 0u64;
+    let mut status_cursor = 0usize;
     let mut ready = Some((ready, rt_outcomes));
     let mut next = now_ns() + t.period_ns;
     // Event mode waits on notifications; tick mode sleeps to the deadline.
@@ -173,8 +179,7 @@ pub fn run(setup: TickSetup) {
         }
         let wake = now_ns();
         if !woke_by_event {
-            t.latency
-                .saturating_record(wake.saturating_sub(next).max(1));
+            t.values.latency.record(wake.saturating_sub(next).max(1));
         }
 
         // ---- apply run-time changes at the tick boundary ----
@@ -189,7 +194,7 @@ pub fn run(setup: TickSetup) {
                     }
                     // Refresh the snapshot first, so a status right after the reply shows the change.
                     if let Ok(mut snap) = shared.try_lock() {
-                        publish_snapshot(&mut snap, &engine, &t, now_ns());
+                        publish_snapshot(&mut snap, &engine, &mut t, now_ns(), true);
                     }
                     let _ = reply.try_send(r);
                 }
@@ -245,11 +250,9 @@ pub fn run(setup: TickSetup) {
             }
         }
         let done = now_ns();
-        for c in commands {
-            if c.quality == 0 && c.op_timestamp_ns != 0 && c.op_timestamp_ns <= done {
-                t.op_to_cmd
-                    .saturating_record((done - c.op_timestamp_ns).max(1));
-            }
+        // Once per tick (not per loop): the oldest OP answered by a good command.
+        if let Some(op_ns) = engine.oldest_good_op_ns().filter(|&ts| ts <= done) {
+            t.values.op_to_cmd.record((done - op_ns).max(1));
         }
         for ev in engine.events() {
             match ev.kind {
@@ -287,7 +290,7 @@ pub fn run(setup: TickSetup) {
         for ev in engine.auto_events() {
             super::auto::log_event(ev);
         }
-        t.exec.saturating_record(done.saturating_sub(wake).max(1));
+        t.values.exec.record(done.saturating_sub(wake).max(1));
         t.counters.ticks += 1;
 
         // Watchdog from the tick thread only, after a successful tick.
@@ -298,10 +301,26 @@ pub fn run(setup: TickSetup) {
         if let Some((tx, rt_out)) = ready.take() {
             let _ = tx.send(Ok(rt_out));
         }
-        if changed || done.saturating_sub(last_snapshot) >= SNAPSHOT_INTERVAL_NS {
+        let due = changed
+            || done.saturating_sub(last_snapshot) >= SNAPSHOT_INTERVAL_NS
+            || t.values.needs_replay();
+        let chunk = status_chunk(engine.len(), t.period_ns);
+        let in_parts = chunk < engine.len();
+        if due || in_parts {
             if let Ok(mut s) = shared.try_lock() {
-                publish_snapshot(&mut s, &engine, &t, done);
-                last_snapshot = done;
+                if due {
+                    publish_snapshot(&mut s, &engine, &mut t, done, changed || !in_parts);
+                    last_snapshot = done;
+                }
+                if in_parts && !changed {
+                    let n = engine.len();
+                    let end = status_cursor + chunk;
+                    engine.status_range_into(&mut s.loops, status_cursor..end.min(n));
+                    if end > n {
+                        engine.status_range_into(&mut s.loops, 0..end - n);
+                    }
+                    status_cursor = end % n;
+                }
             }
         }
 
@@ -336,7 +355,7 @@ pub fn run(setup: TickSetup) {
     }
     let final_snapshot = shared.lock();
     if let Ok(mut s) = final_snapshot {
-        publish_snapshot(&mut s, &engine, &t, now_ns());
+        publish_snapshot(&mut s, &engine, &mut t, now_ns(), true);
     }
 }
 
@@ -358,17 +377,29 @@ fn wait_event(ports: &Ports, deadline: u64, term: &AtomicBool) -> bool {
     }
 }
 
-fn publish_snapshot(s: &mut Shared, engine: &Engine, t: &Timing, now: u64) {
-    s.latency.reset();
-    let _ = s.latency.add(&t.latency);
-    s.exec.reset();
-    let _ = s.exec.add(&t.exec);
-    s.op_to_cmd.reset();
-    let _ = s.op_to_cmd.add(&t.op_to_cmd);
+/// Refreshes the shared status: the timing values since the last snapshot are added to its
+/// histograms (one update per value, not a copy of each histogram), then the counters and, if
+/// `loops`, every loop's status (otherwise the tick refreshes it in parts, see
+/// [`STATUS_CHUNK_MIN`]).
+fn publish_snapshot(s: &mut Shared, engine: &Engine, t: &mut Timing, now: u64, loops: bool) {
+    t.values.replay_into(s);
     s.tick = t.counters;
     s.engine = engine.counters();
-    engine.status_into(&mut s.loops);
+    if loops {
+        engine.status_into(&mut s.loops);
+    }
     s.updated_ns = now;
+}
+
+/// How many loops' status one tick refreshes: all of them at once if that is at most
+/// [`STATUS_CHUNK_MIN`] or the period is at least the snapshot interval; otherwise a part, so that
+/// all are refreshed within one snapshot interval.
+fn status_chunk(loops: usize, period_ns: u64) -> usize {
+    let ticks_per_interval = (SNAPSHOT_INTERVAL_NS / period_ns.max(1)).max(1) as usize;
+    loops
+        .div_ceil(ticks_per_interval)
+        .max(STATUS_CHUNK_MIN)
+        .min(loops)
 }
 
 /// Half the systemd watchdog interval (0 when no watchdog is configured), ns.
@@ -409,6 +440,18 @@ fn rt_hint(what: &str) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn status_is_refreshed_in_parts_only_for_large_fast_configurations() {
+        let ms = 1_000_000;
+        assert_eq!(status_chunk(0, 10 * ms), 0);
+        assert_eq!(status_chunk(100, ms), 100);
+        assert_eq!(status_chunk(10_000, 1000 * ms), 10_000);
+        assert_eq!(status_chunk(10_000, 100 * ms), 10_000);
+        assert_eq!(status_chunk(10_000, 10 * ms), 1000);
+        assert_eq!(status_chunk(10_000, ms), STATUS_CHUNK_MIN);
+        assert_eq!(status_chunk(1000, 10 * ms), STATUS_CHUNK_MIN);
+    }
 
     #[test]
     fn watchdog_interval_follows_libsystemd() {
