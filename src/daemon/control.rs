@@ -143,7 +143,18 @@ fn handle_control(body: &str, inbox: &SyncSender<TickMsg>) -> ControlReply {
     }
 }
 
+/// Longest the control thread sleeps without a client's notification, so a client that does not
+/// notify `ctl/ready` (an older `stictiond status`) is still answered, and a shutdown is seen even
+/// if [`wake_server`] could not notify. Clients of this version notify, so requests are answered
+/// at once, and an idle daemon's control thread wakes once a second instead of every 10 ms.
+pub const SERVE_WAIT_MAX: Duration = Duration::from_secs(1);
+
 /// Serves requests until `term` is set. Errors opening the service are returned at once.
+///
+/// Event-driven: iceoryx2 0.10's request-response server cannot be waited on (it is no listener
+/// and cannot be attached to a `WaitSet`), so every client notifies the `ctl/ready` event service
+/// after sending a request, and this thread blocks on a listener of it between requests (at most
+/// [`SERVE_WAIT_MAX`]).
 pub fn serve(
     channel: &Channel,
     shared: Arc<Mutex<Shared>>,
@@ -158,44 +169,100 @@ pub fn serve(
         .server_builder()
         .initial_max_slice_len(4096 + cfg_loops * 512)
         .allocation_strategy(iceoryx2::prelude::AllocationStrategy::PowerOfTwo)
+        .max_loaned_responses_per_request(1)
         .create()
         .map_err(|e| crate::ipc::IpcError(format!("create server: {e:?}")))?;
+    let ready = channel.event_service(&node, CTL_READY)?;
+    let listener = ready
+        .listener_builder()
+        .create()
+        .map_err(|e| crate::ipc::IpcError(format!("create listener: {e:?}")))?;
+    super::rt::release_free_heap();
     while !term.load(Ordering::Relaxed) {
-        match server.receive() {
-            Ok(Some(active)) => {
-                let req: &ControlRequest = active.payload();
-                let body = match req.kind {
-                    request_kind::STATUS => {
-                        serde_json::to_string(&status_report(&shared, &info)).unwrap_or_default()
-                    }
-                    request_kind::CONTROL => {
-                        serde_json::to_string(&handle_control(req.body(), &inbox))
-                            .unwrap_or_default()
-                    }
-                    k => serde_json::to_string(&ControlReply {
-                        ok: false,
-                        error: Some(format!("unknown request kind {k}")),
-                    })
-                    .unwrap_or_default(),
-                };
-                let bytes = body.as_bytes();
-                match active.loan_slice_uninit(bytes.len()) {
-                    Ok(resp) => {
-                        if let Err(e) = resp.write_from_slice(bytes).send() {
-                            warn!(error = ?e, "sending control response failed");
-                        }
-                    }
-                    Err(e) => warn!(error = ?e, "loaning control response failed"),
+        // Answer everything that is there, then sleep until a client notifies.
+        loop {
+            match server.receive() {
+                Ok(Some(active)) => answer(&active, &shared, &info, &inbox),
+                Ok(None) => break,
+                Err(e) => {
+                    debug!(error = ?e, "control receive failed");
+                    std::thread::sleep(Duration::from_millis(50));
+                    break;
                 }
             }
-            Ok(None) => std::thread::sleep(Duration::from_millis(10)),
-            Err(e) => {
-                debug!(error = ?e, "control receive failed");
-                std::thread::sleep(Duration::from_millis(50));
-            }
+        }
+        if term.load(Ordering::Relaxed) {
+            break;
+        }
+        if let Err(e) = listener.timed_wait(|_| {}, SERVE_WAIT_MAX) {
+            debug!(error = ?e, "waiting for control requests failed");
+            std::thread::sleep(Duration::from_millis(50));
         }
     }
     Ok(())
+}
+
+/// The event service clients notify after sending a control request.
+const CTL_READY: &str = "ctl/ready";
+
+/// Answers one control request.
+fn answer(
+    active: &iceoryx2::active_request::ActiveRequest<
+        iceoryx2::prelude::ipc::Service,
+        ControlRequest,
+        (),
+        [u8],
+        (),
+    >,
+    shared: &Mutex<Shared>,
+    info: &StaticInfo,
+    inbox: &SyncSender<TickMsg>,
+) {
+    let req: &ControlRequest = active.payload();
+    let body = match req.kind {
+        request_kind::STATUS => {
+            serde_json::to_string(&status_report(shared, info)).unwrap_or_default()
+        }
+        request_kind::CONTROL => {
+            serde_json::to_string(&handle_control(req.body(), inbox)).unwrap_or_default()
+        }
+        k => serde_json::to_string(&ControlReply {
+            ok: false,
+            error: Some(format!("unknown request kind {k}")),
+        })
+        .unwrap_or_default(),
+    };
+    let bytes = body.as_bytes();
+    match active.loan_slice_uninit(bytes.len()) {
+        Ok(resp) => {
+            if let Err(e) = resp.write_from_slice(bytes).send() {
+                warn!(error = ?e, "sending control response failed");
+            }
+        }
+        Err(e) => warn!(error = ?e, "loaning control response failed"),
+    }
+}
+
+/// Wakes a control thread of `channel` waiting in [`serve`] (best effort: at shutdown, so it sees
+/// `term` at once instead of after up to [`SERVE_WAIT_MAX`]).
+pub fn wake_server(channel: &Channel) {
+    let notify = || -> Result<(), String> {
+        let node = channel
+            .node(&format!("stictiond_wake_{}", std::process::id()))
+            .map_err(|e| e.to_string())?;
+        let ready = channel
+            .event_service(&node, CTL_READY)
+            .map_err(|e| e.to_string())?;
+        let notifier = ready
+            .notifier_builder()
+            .create()
+            .map_err(|e| format!("{e:?}"))?;
+        notifier.notify().map_err(|e| format!("{e:?}"))?;
+        Ok(())
+    };
+    if let Err(e) = notify() {
+        debug!(error = %e, "could not wake the control thread; it sees the shutdown within 1 s");
+    }
 }
 
 /// Client side: sends one request and waits up to `timeout` for the JSON answer.
@@ -213,6 +280,11 @@ pub fn request(
         .client_builder()
         .create()
         .map_err(|e| format!("create client: {e:?}"))?;
+    // Wakes the server (see `serve`). Without it the server still answers, within SERVE_WAIT_MAX.
+    let notifier = channel
+        .event_service(&node, CTL_READY)
+        .ok()
+        .and_then(|ev| ev.notifier_builder().create().ok());
     let req = ControlRequest::new(kind, body).ok_or("request body too long")?;
     let deadline = Instant::now() + timeout;
     // The server may not be connected yet right after the client is created: retry until the deadline.
@@ -220,6 +292,9 @@ pub fn request(
         let pending = client
             .send_copy(req)
             .map_err(|e| format!("send request: {e:?}"))?;
+        if let Some(n) = &notifier {
+            let _ = n.notify();
+        }
         let resend_at = Instant::now() + Duration::from_millis(500);
         while Instant::now() < resend_at.min(deadline) {
             match pending.receive() {

@@ -44,18 +44,36 @@ pub enum DaemonError {
 #[cfg(feature = "test-hooks")]
 pub const STALL_FILE_ENV: &str = "STICTIOND_TEST_STALL_FILE";
 
+/// Stack of the tick and control threads, bytes. Each uses about 210 KiB at its deepest (creating
+/// its iceoryx2 ports, which builds large values on the stack), so 1 MiB leaves about 5× margin.
+/// Without `mlock` only touched stack pages are resident, so this changes nothing there; with
+/// `mlock = true`, `mlockall` makes the whole stack resident, and Rust's default of 2 MiB per thread
+/// cost 2 MiB more.
+pub const THREAD_STACK_BYTES: usize = 1024 * 1024;
+
 /// Sets up `tracing` for the daemon: `RUST_LOG` overrides `level`; no ANSI colour unless stderr is a
 /// terminal (journald gets plain text).
+///
+/// Without `RUST_LOG`, a plain level filter is used: the same filtering for a level, without
+/// building an `EnvFilter` (whose directive parser and regex code would otherwise run, and stay
+/// resident, in every daemon).
 pub fn init_logging(level: &str) {
     use std::io::IsTerminal;
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
+    use tracing_subscriber::filter::{EnvFilter, LevelFilter};
+    let builder = tracing_subscriber::fmt()
         .with_ansi(std::io::stderr().is_terminal())
         .with_writer(std::io::stderr)
-        .with_target(false)
-        .try_init();
+        .with_target(false);
+    let from_env = std::env::var_os(EnvFilter::DEFAULT_ENV).is_some_and(|v| !v.is_empty());
+    let plain = level.parse::<LevelFilter>().ok().filter(|_| !from_env);
+    let _ = match plain {
+        Some(l) => builder.with_max_level(l).try_init(),
+        None => builder
+            .with_env_filter(
+                EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(level)),
+            )
+            .try_init(),
+    };
 }
 
 /// The IPC channel a daemon configuration names.
@@ -109,6 +127,7 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
         };
         std::thread::Builder::new()
             .name("tick".into())
+            .stack_size(THREAD_STACK_BYTES)
             .spawn(move || tick::run(setup))
             .map_err(|e| DaemonError::Startup(format!("spawn tick thread: {e}")))?
     };
@@ -146,6 +165,7 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
         let loops = cfg.loops.len();
         std::thread::Builder::new()
             .name("control".into())
+            .stack_size(THREAD_STACK_BYTES)
             .spawn(move || {
                 if let Err(e) = control::serve(&channel, shared, info, inbox, term, loops) {
                     error!(error = %e, "control service unavailable; status and ctl will not answer");
@@ -218,6 +238,7 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
     let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Stopping]);
     info!("shutting down");
     let _ = tick_thread.join();
+    control::wake_server(&channel);
     let _ = ctl_thread.join();
     info!("stopped");
     Ok(())
