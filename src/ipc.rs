@@ -203,6 +203,10 @@ pub type CtlService = request_response::PortFactory<ipc::Service, ControlRequest
 /// Largest number of publishers/subscribers per service (daemon, plant, tools, restarts in flight).
 const MAX_PORTS: usize = 8;
 
+/// The event service (under the namespace) that control clients notify after sending a request,
+/// so the daemon's control thread can sleep until one comes.
+pub const CTL_READY: &str = "ctl/ready";
+
 /// Largest number of control clients (`stictiond status`/`ctl` processes) at once.
 const MAX_CONTROL_CLIENTS: usize = 4;
 

@@ -6,7 +6,7 @@ use super::status::{Shared, StatusReport, Summary};
 use super::tick::TickMsg;
 use crate::compensator::Method;
 use crate::config::{DaemonConfig, Trigger};
-use crate::ipc::{request_kind, Channel, ControlRequest};
+use crate::ipc::{request_kind, Channel, ControlRequest, CTL_READY};
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::SyncSender;
@@ -145,7 +145,7 @@ fn handle_control(body: &str, inbox: &SyncSender<TickMsg>) -> ControlReply {
 
 /// Longest the control thread sleeps without a client's notification, so a client that does not
 /// notify `ctl/ready` (an older `stictiond status`) is still answered, and a shutdown is seen even
-/// if [`wake_server`] could not notify. Clients of this version notify, so requests are answered
+/// if the tick thread could not notify (it does, after its final bypass command). Clients of this version notify, so requests are answered
 /// at once, and an idle daemon's control thread wakes once a second instead of every 10 ms.
 pub const SERVE_WAIT_MAX: Duration = Duration::from_secs(1);
 
@@ -202,9 +202,6 @@ pub fn serve(
     Ok(())
 }
 
-/// The event service clients notify after sending a control request.
-const CTL_READY: &str = "ctl/ready";
-
 /// Answers one control request.
 fn answer(
     active: &iceoryx2::active_request::ActiveRequest<
@@ -240,28 +237,6 @@ fn answer(
             }
         }
         Err(e) => warn!(error = ?e, "loaning control response failed"),
-    }
-}
-
-/// Wakes a control thread of `channel` waiting in [`serve`] (best effort: at shutdown, so it sees
-/// `term` at once instead of after up to [`SERVE_WAIT_MAX`]).
-pub fn wake_server(channel: &Channel) {
-    let notify = || -> Result<(), String> {
-        let node = channel
-            .node(&format!("stictiond_wake_{}", std::process::id()))
-            .map_err(|e| e.to_string())?;
-        let ready = channel
-            .event_service(&node, CTL_READY)
-            .map_err(|e| e.to_string())?;
-        let notifier = ready
-            .notifier_builder()
-            .create()
-            .map_err(|e| format!("{e:?}"))?;
-        notifier.notify().map_err(|e| format!("{e:?}"))?;
-        Ok(())
-    };
-    if let Err(e) = notify() {
-        debug!(error = %e, "could not wake the control thread; it sees the shutdown within 1 s");
     }
 }
 

@@ -238,7 +238,6 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
     let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Stopping]);
     info!("shutting down");
     let _ = tick_thread.join();
-    control::wake_server(&channel);
     let _ = ctl_thread.join();
     info!("stopped");
     Ok(())

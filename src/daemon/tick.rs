@@ -56,6 +56,8 @@ struct Ports {
     >,
     op_listener: iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
     cmd_pub: BatchPublisher<Command>,
+    /// Wakes the control thread at shutdown (see `control::serve`); none if it could not be opened.
+    ctl_wake: Option<iceoryx2::port::notifier::Notifier<iceoryx2::prelude::ipc::Service>>,
 }
 
 fn open_ports(channel: &Channel, loops: usize) -> Result<Ports, ipc::IpcError> {
@@ -75,11 +77,16 @@ fn open_ports(channel: &Channel, loops: usize) -> Result<Ports, ipc::IpcError> {
     // One command per configured loop: a fixed-size publisher (a reload that adds loops reopens
     // the ports).
     let cmd_pub = ipc::fixed_batch_publisher(&cmd, &cmd_events, loops)?;
+    let ctl_wake = channel
+        .event_service(&node, ipc::CTL_READY)
+        .ok()
+        .and_then(|ev| ev.notifier_builder().create().ok());
     Ok(Ports {
         _node: node,
         op_sub,
         op_listener,
         cmd_pub,
+        ctl_wake,
     })
 }
 
@@ -356,6 +363,10 @@ pub fn run(setup: TickSetup) {
     let final_snapshot = shared.lock();
     if let Ok(mut s) = final_snapshot {
         publish_snapshot(&mut s, &engine, &mut t, now_ns(), true);
+    }
+    // `term` is set: wake the control thread so it stops now, not after up to a second.
+    if let Some(n) = &ports.ctl_wake {
+        let _ = n.notify();
     }
 }
 
