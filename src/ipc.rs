@@ -454,8 +454,8 @@ pub fn drain<T: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
 }
 
 /// Removes every iceoryx2 file named with `prefix` (in /dev/shm and under the default iceoryx2 root
-/// path). Only for prefixes no live process uses (a finished test or demo); returns how many were
-/// removed.
+/// path), and the node directories that this leaves empty. Only for prefixes no live process uses
+/// (a finished test or demo); returns how many files and directories were removed.
 pub fn remove_prefix_files(prefix: &str) -> usize {
     remove_prefix_files_in(prefix, None)
 }
@@ -470,7 +470,14 @@ pub fn remove_prefix_files_in(prefix: &str, root_path: Option<&std::path::Path>)
             let p = e.path();
             let name = e.file_name().to_string_lossy().into_owned();
             if p.is_dir() {
+                let before = *removed;
                 walk(&p, prefix, removed);
+                // A node's directory (root/nodes/<id>/) holds only that node's files: once they
+                // are gone, the empty directory would be left behind for every node that ever
+                // ran, and iceoryx2 lists them all at every node creation.
+                if *removed > before && std::fs::remove_dir(&p).is_ok() {
+                    *removed += 1;
+                }
             } else if name.starts_with(prefix) && std::fs::remove_file(&p).is_ok() {
                 *removed += 1;
             }
