@@ -613,7 +613,8 @@ fn exec_rtt_section(s: &mut String, r: &Results) {
     let _ = writeln!(
         s,
         "\nThe daemon's own view of the same runs, OP timestamp → command published \
-         (`op_to_cmd`), in µs:\n"
+         (`op_to_cmd`: one value per tick, command published − the oldest OP timestamp among that \
+         tick's good commands; with one loop, that loop's), in µs:\n"
     );
     let _ = writeln!(s, "| setting | count | min | p50 | p99 | p99.9 | max |");
     let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|");
@@ -656,17 +657,17 @@ fn scale_section(s: &mut String, r: &Results) {
     );
     let _ = writeln!(
         s,
-        "| loops | ticks in window | exec p50 µs | exec p99 µs | exec max µs | overruns | CPU % of one CPU | CPU per tick µs | of which per thread µs (schedstat) | VmRSS | VmHWM | RssAnon | RssShmem | applied % |"
+        "| loops | ticks in window | exec p50 µs | exec p99 µs | exec max µs | overruns | CPU % of one CPU | CPU per tick µs | of which per thread µs (schedstat) | VmRSS | VmHWM | RssAnon | RssFile | RssShmem | applied % |"
     );
     let _ = writeln!(
         s,
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|"
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|"
     );
     for x in &r.scale {
         let m = x.mem.unwrap_or_default();
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} | {:.2} | {} | {} | {} | {} | {} | {} | {:.1} |",
+            "| {} | {} | {} | {} | {} | {} | {:.2} | {} | {} | {} | {} | {} | {} | {} | {:.1} |",
             x.loops,
             x.ticks,
             us(x.exec.p50_ns),
@@ -683,6 +684,7 @@ fn scale_section(s: &mut String, r: &Results) {
             mib(m.rss),
             mib(m.hwm),
             mib(m.anon),
+            mib(m.file),
             mib(m.shmem),
             x.applied_pct
         );
