@@ -8,7 +8,7 @@
 #   make deb                  a Debian package in target/debian (needs cargo-deb: cargo install cargo-deb)
 #
 # Variables: PREFIX BINDIR MANDIR DOCDIR SYSCONFDIR UNITDIR SYSUSERSDIR BASHCOMPDIR ZSHCOMPDIR
-# FISHCOMPDIR DESTDIR CARGO.
+# FISHCOMPDIR DESTDIR CARGO PROFILE (cargo profile of the binaries: production, or release).
 
 PREFIX      ?= /usr/local
 BINDIR      ?= $(PREFIX)/bin
@@ -32,7 +32,10 @@ DESTDIR     ?=
 
 BINARIES := stictiond plantsim
 UNITS    := stictiond.service plantsim.service stictiond-gateway.service
-RELEASE  := target/release
+# Cargo profile of the installed binaries: `production` (LTO, Cargo.toml says why); PROFILE=release
+# reuses the binaries of `cargo build --release` (the CI rig test does).
+PROFILE  ?= production
+RELEASE  := target/$(PROFILE)
 GEN      := target/dist
 # Where the daemon and the simulator meet: the RuntimeDirectory of both units.
 RUNDIR   := /run/stictiond
@@ -41,10 +44,11 @@ RUNDIR   := /run/stictiond
 
 all: build docs
 
-# Always run cargo: it is quick when nothing changed, and it puts the plain release binaries back in
-# target/release after `cargo test` (whose build there carries the test hooks).
+# Always run cargo: it is quick when nothing changed, and with PROFILE=release it puts the plain
+# release binaries back in target/release after `cargo test` (whose build there carries the test
+# hooks).
 build:
-	$(CARGO) build --release --locked --bins
+	$(CARGO) build --profile $(PROFILE) --locked --bins
 
 docs: build
 	rm -rf $(GEN)

@@ -7,7 +7,8 @@
 # 1. cargo bench --bench core                  per-sample compute (divan), output kept for the report
 # 2. cargo test --release --test no_alloc      allocation counts, output kept for the report
 # 3. cargo bench --bench latency -- ...        wake-up latency vs cyclictest, round trip vs raw
-#                                              iceoryx2, scaling; writes the report
+#                                              iceoryx2, scaling, of the target/production binaries;
+#                                              writes the report
 #
 # Only the part of bench/RESULTS.md between the "BEGIN generated" and "END generated" markers is
 # rewritten; the hand-written sections (per-sample compute, discussion) are left as they are.
@@ -34,6 +35,10 @@ tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 
 cargo build --release --bins
+# The daemon and plant as `make install` ships them (profile production: LTO); the latency bench
+# starts these (STICTIOND_BENCH_BINDIR), the per-sample and allocation parts run their own builds.
+cargo build --profile production --bins
+export STICTIOND_BENCH_BINDIR="$PWD/target/production"
 cargo bench --bench latency --no-run
 cargo bench --bench core --no-run
 cargo test --release --test no_alloc --no-run

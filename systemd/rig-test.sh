@@ -115,7 +115,9 @@ skip() { echo "rig-test: SKIPPED: $*"; exit 0; }
 command -v systemd-nspawn > /dev/null || skip "systemd-nspawn missing (apt-get install systemd-container)"
 work=$(mktemp -d /tmp/stictiond-rig.XXXXXX)
 trap 'rm -rf "$work"' EXIT
-make --no-print-directory install DESTDIR="$work/stage" > "$work/install.log" 2>&1 \
+# PROFILE=release: the binaries CI has just built and tested (a `production` build would take
+# another 6 minutes; it differs only in LTO).
+make --no-print-directory install PROFILE=release DESTDIR="$work/stage" > "$work/install.log" 2>&1 \
     || { cat "$work/install.log"; echo "rig-test: make install failed" >&2; exit 1; }
 mkdir -p "$work/rig/units/multi-user.target.wants" "$work/rig/out"
 cp "$0" "$work/rig/rig-test.sh"

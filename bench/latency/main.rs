@@ -198,6 +198,8 @@ pub struct Results {
     pub started: String,
     /// `git describe --always --dirty` of the measured tree.
     pub commit: String,
+    /// The daemon binary measured.
+    pub binary: String,
     /// Duration of the whole invocation, s.
     pub seconds: f64,
     /// Load average at the start and the end.
@@ -303,6 +305,7 @@ fn run(plan: Plan, core: Option<String>, no_alloc: Option<String>) -> Result<Res
                 "--dirty",
             ],
         ),
+        binary: procs::stictiond(),
         load: (sys::load1(), f64::NAN),
         plan: plan.clone(),
         seconds: 0.0,

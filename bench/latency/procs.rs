@@ -9,10 +9,28 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 use stictiond::daemon::status::Summary;
 
-/// The daemon binary built by cargo for this bench.
-pub const STICTIOND: &str = env!("CARGO_BIN_EXE_stictiond");
-/// The plant simulator binary.
-pub const PLANTSIM: &str = env!("CARGO_BIN_EXE_plantsim");
+/// Environment variable naming the directory of the `stictiond` and `plantsim` binaries to
+/// measure (bench/run.sh: `target/production`, the profile `make install` ships); unset: the
+/// binaries cargo built for this bench (`release` settings).
+pub const BINDIR_ENV: &str = "STICTIOND_BENCH_BINDIR";
+
+/// Path of the binary `name` to measure: under [`BINDIR_ENV`] if set, else cargo's `default`.
+fn binary(name: &str, default: &str) -> String {
+    match std::env::var_os(BINDIR_ENV) {
+        Some(d) => Path::new(&d).join(name).to_string_lossy().into_owned(),
+        None => default.to_string(),
+    }
+}
+
+/// The daemon binary measured.
+pub fn stictiond() -> String {
+    binary("stictiond", env!("CARGO_BIN_EXE_stictiond"))
+}
+
+/// The plant simulator binary measured.
+pub fn plantsim() -> String {
+    binary("plantsim", env!("CARGO_BIN_EXE_plantsim"))
+}
 
 static COUNTER: AtomicU32 = AtomicU32::new(0);
 
@@ -119,7 +137,7 @@ impl Daemon {
         let config = dir.join(format!("stictiond-{n}.toml"));
         std::fs::write(&config, opts.toml(namespace, prefix)).map_err(|e| e.to_string())?;
         let stderr = dir.join(format!("stictiond-{n}.stderr"));
-        let child = Command::new(STICTIOND)
+        let child = Command::new(stictiond())
             .args(["run", "--config"])
             .arg(&config)
             .stdin(Stdio::null())
@@ -130,7 +148,7 @@ impl Daemon {
             .env_remove("RUST_LOG")
             .env_remove(stictiond::ipc::PREFIX_ENV)
             .spawn()
-            .map_err(|e| format!("starting {STICTIOND}: {e}"))?;
+            .map_err(|e| format!("starting {}: {e}", stictiond()))?;
         let mut d = Daemon {
             child: Some(child),
             config,
@@ -166,7 +184,7 @@ impl Daemon {
 
     /// `stictiond status --json` through the real CLI.
     pub fn status(&self) -> Result<Value, String> {
-        let out = Command::new(STICTIOND)
+        let out = Command::new(stictiond())
             .args(["status", "--json", "--timeout", "3", "--config"])
             .arg(&self.config)
             .stdin(Stdio::null())
@@ -270,7 +288,7 @@ impl Plant {
         std::fs::write(&config, toml::to_string(&doc).map_err(|e| e.to_string())?)
             .map_err(|e| e.to_string())?;
         let stderr = dir.join(format!("plantsim-{n}.stderr"));
-        let mut cmd = Command::new(PLANTSIM);
+        let mut cmd = Command::new(plantsim());
         cmd.args(["run", "--samples", "0", "--format", "json", "--config"])
             .arg(&config)
             .stdin(Stdio::null())
@@ -291,7 +309,7 @@ impl Plant {
         }
         let mut child = cmd
             .spawn()
-            .map_err(|e| format!("starting {PLANTSIM}: {e}"))?;
+            .map_err(|e| format!("starting {}: {e}", plantsim()))?;
         let stdout = child.stdout.take();
         Ok(Plant {
             child: Some(child),

@@ -190,7 +190,15 @@ pub fn section(r: &Results) -> String {
         (r.seconds / 60.0).floor(),
         r.seconds % 60.0
     );
-    let _ = writeln!(s, "**Code:** commit `{}`.\n", r.commit);
+    let _ = writeln!(
+        s,
+        "**Code:** commit `{}`; binaries measured: `{}` (and `plantsim` beside it).\n",
+        r.commit,
+        r.binary
+            .strip_prefix(env!("CARGO_MANIFEST_DIR"))
+            .map(|p| p.trim_start_matches('/'))
+            .unwrap_or(&r.binary)
+    );
     let _ = writeln!(
         s,
         "**Machine:** `{}`; `nproc` = {}; CPU `{}` at {} MHz{}; cpuidle driver `{}`; clock source \
