@@ -137,6 +137,7 @@ fn full_daemon() -> DaemonConfig {
             priority: 50,
             cpu: Some(1),
             mlock: true,
+            cpu_dma_latency_us: Some(0),
         },
         ipc: IpcConfig {
             namespace: "ns".into(),

@@ -587,3 +587,51 @@ fn run_with_a_broken_config_exits_78_naming_the_key() {
         assert!(err.contains(key), "{err} must name {key}");
     }
 }
+
+/// The effective PM QoS CPU latency (µs), if this process may read it (root).
+fn effective_cpu_dma_latency() -> Option<i32> {
+    let b = std::fs::read("/dev/cpu_dma_latency").ok()?;
+    Some(i32::from_ne_bytes(b.get(..4)?.try_into().ok()?))
+}
+
+#[test]
+fn cpu_dma_latency_request_is_held_while_running_and_released_at_stop() {
+    let rig = Rig::new("qos");
+    let loops = format!(
+        "[realtime]\ncpu_dma_latency_us = 0\n\n{}",
+        one_loop(KNOCKER)
+    );
+    let dcfg = rig.daemon_config("d.toml", TICK_10MS, &loops);
+    let writable = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+        .is_ok();
+    let before = effective_cpu_dma_latency();
+    let mut daemon = rig.start_daemon(&dcfg);
+    let s = rig.wait_status(&dcfg, Duration::from_secs(5), "ticking", |s| {
+        s["tick"]["ticks"].as_u64().unwrap_or(0) > 5
+    });
+    let line = s["realtime"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|l| l.as_str())
+        .find(|l| l.starts_with("/dev/cpu_dma_latency = 0 µs"))
+        .unwrap_or_else(|| panic!("no PM QoS line in {}", s["realtime"]))
+        .to_string();
+    if writable {
+        assert!(line.ends_with(": applied"), "{line}");
+        if let Some(v) = effective_cpu_dma_latency() {
+            assert_eq!(v, 0, "the request is in force while the daemon runs");
+        }
+    } else {
+        assert!(line.contains(": refused ("), "{line}");
+    }
+    daemon.signal(libc::SIGTERM);
+    assert_eq!(daemon.wait_exit(Duration::from_secs(5)), Some(0));
+    if let (true, Some(b), Some(after)) = (writable, before, effective_cpu_dma_latency()) {
+        if b != 0 {
+            assert_eq!(after, b, "the request ends with the daemon");
+        }
+    }
+}

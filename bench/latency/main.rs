@@ -385,8 +385,12 @@ fn run(plan: Plan, core: Option<String>, no_alloc: Option<String>) -> Result<Res
     if plan.has("scale") {
         for loops in SCALE_LOOPS {
             progress(&format!("scaling, {loops} loops"));
-            r.scale.push(scale(dir.path(), &plan, loops)?);
+            r.scale.push(scale(dir.path(), &plan, loops, None)?);
         }
+        // One loop again with the daemon holding /dev/cpu_dma_latency at 0: the CPUs do not
+        // halt between ticks, so the tick does not start from cold caches.
+        progress("scaling, 1 loop, realtime.cpu_dma_latency_us = 0");
+        r.scale.push(scale(dir.path(), &plan, 1, Some(0))?);
     }
     r.load.1 = sys::load1();
     r.seconds = started_at.elapsed().as_secs_f64();
@@ -458,6 +462,7 @@ fn wake(
         cpu: Some(TICK_CPU),
         mlock: true,
         loops: 1,
+        cpu_dma_latency_us: None,
     };
     let ticks = plan.wake_ticks;
     let run_daemon = || -> Result<DaemonWake, String> {
@@ -537,6 +542,7 @@ fn wake_slow(dir: &std::path::Path, plan: &Plan, priority: u8) -> Result<WakeRes
         cpu: Some(TICK_CPU),
         mlock: true,
         loops: 1,
+        cpu_dma_latency_us: None,
     };
     let cyc_opts = cyclic::CycOpts {
         interval_us: 1_000_000,
@@ -609,6 +615,7 @@ fn round_trip(
         cpu: responder.1,
         mlock: responder.2,
         loops: 1,
+        cpu_dma_latency_us: None,
     };
     // Through the daemon.
     let (prefix, ns) = procs::fresh_names("r");
@@ -643,7 +650,12 @@ fn round_trip(
     })
 }
 
-fn scale(dir: &std::path::Path, plan: &Plan, loops: usize) -> Result<ScaleResult, String> {
+fn scale(
+    dir: &std::path::Path,
+    plan: &Plan,
+    loops: usize,
+    cpu_dma_latency_us: Option<u32>,
+) -> Result<ScaleResult, String> {
     let opts = DaemonOpts {
         period_ms: SCALE_PERIOD_MS as f64,
         trigger: "tick",
@@ -651,6 +663,7 @@ fn scale(dir: &std::path::Path, plan: &Plan, loops: usize) -> Result<ScaleResult
         cpu: Some(TICK_CPU),
         mlock: false,
         loops,
+        cpu_dma_latency_us,
     };
     let (prefix, ns) = procs::fresh_names("n");
     // The plant first, so every tick of the daemon has its OP batch to read.

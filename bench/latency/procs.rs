@@ -69,14 +69,20 @@ pub struct DaemonOpts {
     pub mlock: bool,
     /// Number of loops (ids 1..=loops).
     pub loops: usize,
+    /// `realtime.cpu_dma_latency_us` (None: not set).
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 impl DaemonOpts {
     /// The `[daemon]` and `[realtime]` sections, as in the config file.
     pub fn sections(&self) -> String {
         let cpu = self.cpu.map(|c| format!("cpu = {c}\n")).unwrap_or_default();
+        let qos = self
+            .cpu_dma_latency_us
+            .map(|us| format!("cpu_dma_latency_us = {us}\n"))
+            .unwrap_or_default();
         format!(
-            "[daemon]\ntick_period_ms = {}\ntrigger = \"{}\"\nstale_ticks = 3\nsummary_interval_s = 0\nevent_log_interval_s = 3600\n\n[realtime]\npriority = {}\n{cpu}mlock = {}\n",
+            "[daemon]\ntick_period_ms = {}\ntrigger = \"{}\"\nstale_ticks = 3\nsummary_interval_s = 0\nevent_log_interval_s = 3600\n\n[realtime]\npriority = {}\n{cpu}mlock = {}\n{qos}",
             self.period_ms, self.trigger, self.priority, self.mlock
         )
     }
@@ -93,6 +99,10 @@ impl DaemonOpts {
                 .unwrap_or_else(|| "none".into()),
             self.mlock
         );
+        let s = match self.cpu_dma_latency_us {
+            Some(us) => format!("{s}, cpu_dma_latency_us = {us}"),
+            None => s,
+        };
         match self.loops {
             0 => s,
             1 => format!("{s}, 1 loop"),

@@ -275,10 +275,14 @@ fn targets(s: &mut String, r: &Results) {
             verdict_ratio(q, 1.2)
         );
     }
-    if let Some(one) = r.scale.iter().find(|x| x.loops == 1) {
+    for one in r.scale.iter().filter(|x| x.loops == 1) {
         let _ = writeln!(
             s,
-            "| tick execution p99 ≤ 5 µs, 1 loop (tick mode, plant attached) | {} µs | – | {} |",
+            "| tick execution p99 ≤ 5 µs, 1 loop (tick mode, plant attached{}) | {} µs | – | {} |",
+            match one.opts.cpu_dma_latency_us {
+                Some(v) => format!(", `realtime.cpu_dma_latency_us = {v}`"),
+                None => String::new(),
+            },
             us(one.exec.p99_ns),
             verdict_limit(one.exec.p99_ns as f64 / 1e3, 5.0, "µs")
         );
@@ -313,7 +317,11 @@ fn targets(s: &mut String, r: &Results) {
             verdict_ratio(q, 2.0)
         );
     }
-    if let Some(one) = r.scale.iter().find(|x| x.loops == 1) {
+    if let Some(one) = r
+        .scale
+        .iter()
+        .find(|x| x.loops == 1 && x.opts.cpu_dma_latency_us.is_none())
+    {
         if let Some(mem) = one.mem {
             let _ = writeln!(
                 s,
@@ -523,8 +531,12 @@ fn exec_rtt_section(s: &mut String, r: &Results) {
     for x in &r.scale {
         let _ = writeln!(
             s,
-            "| tick mode, {} loop(s), plantsim attached (§3) | {} |",
+            "| tick mode, {} loop(s), plantsim attached (§3){} | {} |",
             x.loops,
+            match x.opts.cpu_dma_latency_us {
+                Some(v) => format!(", cpu_dma_latency_us = {v}"),
+                None => String::new(),
+            },
             stats_cells(&x.exec)
         );
     }
@@ -676,7 +688,10 @@ fn scale_section(s: &mut String, r: &Results) {
         let _ = writeln!(
             s,
             "| {} | {} | {} | {} | {} | {} | {:.2} | {} | {} | {} | {} | {} | {} | {} | {:.1} |",
-            x.loops,
+            match x.opts.cpu_dma_latency_us {
+                Some(v) => format!("{} (cpu_dma_latency_us = {v})", x.loops),
+                None => x.loops.to_string(),
+            },
             x.ticks,
             us(x.exec.p50_ns),
             us(x.exec.p99_ns),
@@ -697,14 +712,21 @@ fn scale_section(s: &mut String, r: &Results) {
             x.applied_pct
         );
     }
-    if r.scale.len() >= 2 {
-        let (a, b) = (&r.scale[0], &r.scale[r.scale.len() - 1]);
-        let per_loop = (b.exec.p50_ns as f64 - a.exec.p50_ns as f64) / (b.loops - a.loops) as f64;
-        let _ = writeln!(
-            s,
-            "\nFrom {} to {} loops the median execution time grows by {:.1} ns per loop.\n",
-            a.loops, b.loops, per_loop
-        );
+    let plain: Vec<&ScaleResult> = r
+        .scale
+        .iter()
+        .filter(|x| x.opts.cpu_dma_latency_us.is_none())
+        .collect();
+    if let (Some(a), Some(b)) = (plain.first(), plain.last()) {
+        if b.loops > a.loops {
+            let per_loop =
+                (b.exec.p50_ns as f64 - a.exec.p50_ns as f64) / (b.loops - a.loops) as f64;
+            let _ = writeln!(
+                s,
+                "\nFrom {} to {} loops the median execution time grows by {:.1} ns per loop.\n",
+                a.loops, b.loops, per_loop
+            );
+        }
     }
 }
 

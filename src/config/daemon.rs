@@ -99,6 +99,11 @@ pub struct RealtimeConfig {
     /// Lock all memory (mlockall) so the tick never page-faults.
     #[serde(default)]
     pub mlock: bool,
+    /// Hold a PM QoS request on /dev/cpu_dma_latency with this many µs while the daemon runs, so
+    /// the CPUs do not enter idle states slower to leave than that (0: no idle state beyond
+    /// polling). Unset: no request.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 /// `[ipc]`: where the iceoryx2 services live.
@@ -235,6 +240,11 @@ impl Validate for DaemonConfig {
                 self.realtime.priority
             )
         })?;
+        if let Some(us) = self.realtime.cpu_dma_latency_us {
+            check(us <= i32::MAX as u32, "realtime.cpu_dma_latency_us", || {
+                format!("must be at most {} µs, got {us}", i32::MAX)
+            })?;
+        }
         validate_namespace(&self.ipc.namespace, "ipc.namespace")?;
         if let Some(r) = &self.ipc.root_path {
             validate_root_path(r, self.ipc.prefix.as_deref(), "ipc.root_path")?;

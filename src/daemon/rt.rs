@@ -105,6 +105,30 @@ pub fn lock_memory(on: bool) -> RtOutcome {
     }
 }
 
+/// Path of the PM QoS CPU latency device.
+pub const CPU_DMA_LATENCY: &str = "/dev/cpu_dma_latency";
+
+/// Asks the kernel (PM QoS) to keep every CPU out of idle states whose exit latency exceeds `us`
+/// µs, for as long as the returned file stays open (0 = poll, never halt). A vCPU or core that
+/// halts between ticks wakes with cold caches and TLBs: on the 2-vCPU guest of bench/RESULTS.md
+/// that makes one loop's tick 9–12 µs at p99 instead of 1.6 µs. The price is a CPU that never
+/// sleeps. `None`: nothing requested.
+pub fn hold_cpu_dma_latency(us: Option<u32>) -> (RtOutcome, Option<std::fs::File>) {
+    use std::io::Write;
+    let Some(us) = us else {
+        return (RtOutcome::Skipped, None);
+    };
+    let value = i32::try_from(us).unwrap_or(i32::MAX);
+    match std::fs::OpenOptions::new()
+        .write(true)
+        .open(CPU_DMA_LATENCY)
+        .and_then(|mut f| f.write_all(&value.to_ne_bytes()).map(|()| f))
+    {
+        Ok(f) => (RtOutcome::Applied, Some(f)),
+        Err(e) => (RtOutcome::Refused(e.to_string()), None),
+    }
+}
+
 /// Sets the calling thread's timer slack (how much later than asked the kernel may fire its timers,
 /// to coalesce wake-ups) to `ns`, at least 1. Linux gives SCHED_OTHER threads 50 µs by default, which
 /// an absolute-deadline sleep then overshoots by; SCHED_FIFO threads have none.

@@ -90,10 +90,12 @@ fn open_ports(channel: &Channel, loops: usize) -> Result<Ports, ipc::IpcError> {
     })
 }
 
-/// Applies the real-time settings to the calling thread; returns human-readable outcomes.
-fn apply_realtime(cfg: &DaemonConfig) -> Vec<String> {
+/// Applies the real-time settings to the calling thread; returns human-readable outcomes and the
+/// PM QoS request, which lasts as long as the returned file is open.
+fn apply_realtime(cfg: &DaemonConfig) -> (Vec<String>, Option<std::fs::File>) {
     let rt = &cfg.realtime;
     let mut out = Vec::new();
+    let (qos, qos_file) = rt::hold_cpu_dma_latency(rt.cpu_dma_latency_us);
     for (what, outcome) in [
         (
             format!("SCHED_FIFO priority {}", rt.priority),
@@ -104,6 +106,14 @@ fn apply_realtime(cfg: &DaemonConfig) -> Vec<String> {
             rt::set_affinity(rt.cpu),
         ),
         ("mlockall".to_string(), rt::lock_memory(rt.mlock)),
+        (
+            format!(
+                "{} = {} µs",
+                rt::CPU_DMA_LATENCY,
+                rt.cpu_dma_latency_us.unwrap_or_default()
+            ),
+            qos,
+        ),
     ] {
         match outcome {
             RtOutcome::Skipped => {}
@@ -114,7 +124,7 @@ fn apply_realtime(cfg: &DaemonConfig) -> Vec<String> {
             }
         }
     }
-    out
+    (out, qos_file)
 }
 
 struct Timing {
@@ -139,7 +149,8 @@ pub fn run(setup: TickSetup) {
         ready,
         stall,
     } = setup;
-    let rt_outcomes = apply_realtime(&cfg);
+    // `_pm_qos` holds the CPU latency request until the tick thread ends.
+    let (rt_outcomes, _pm_qos) = apply_realtime(&cfg);
     // Wake at the deadline, not up to 50 µs after it (the default timer slack of SCHED_OTHER).
     let _ = rt::set_timer_slack(1);
     let mut ports = match open_ports(&channel, cfg.loops.len()) {
@@ -443,6 +454,8 @@ fn rt_hint(what: &str) -> &'static str {
         "grant CAP_SYS_NICE or raise RLIMIT_RTPRIO (systemd: LimitRTPRIO=), or set realtime.priority = 0"
     } else if what.starts_with("mlockall") {
         "grant CAP_IPC_LOCK or raise RLIMIT_MEMLOCK (systemd: LimitMEMLOCK=infinity), or set realtime.mlock = false"
+    } else if what.starts_with(rt::CPU_DMA_LATENCY) {
+        "the device is root's (mode 0600): run as root, or give the service user write access (udev rule); under systemd also PrivateDevices=no and DeviceAllow=/dev/cpu_dma_latency rw; or unset realtime.cpu_dma_latency_us"
     } else {
         "check realtime.cpu against the CPUs this process may use"
     }
