@@ -110,9 +110,10 @@ pub const CPU_DMA_LATENCY: &str = "/dev/cpu_dma_latency";
 
 /// Asks the kernel (PM QoS) to keep every CPU out of idle states whose exit latency exceeds `us`
 /// µs, for as long as the returned file stays open (0 = poll, never halt). A vCPU or core that
-/// halts between ticks wakes with cold caches and TLBs: on the 2-vCPU guest of bench/RESULTS.md
-/// that makes one loop's tick 9–12 µs at p99 instead of 1.6 µs. The price is a CPU that never
-/// sleeps. `None`: nothing requested.
+/// halts between ticks wakes with cold caches and TLBs: on the 2-vCPU guest of bench/RESULTS.md a
+/// one-loop tick without a plant took 9–12 µs at p99 while halting and 1.6–5 µs with 0 held (with a
+/// plant attached it made no measurable difference). The price is a CPU that never sleeps. `None`:
+/// nothing requested.
 pub fn hold_cpu_dma_latency(us: Option<u32>) -> (RtOutcome, Option<std::fs::File>) {
     use std::io::Write;
     let Some(us) = us else {
