@@ -80,6 +80,27 @@ impl NotifySocket {
         false
     }
 
+    /// Reads and logs every datagram already queued, without waiting; returns how many lines.
+    fn drain(&mut self) -> usize {
+        self.sock.set_nonblocking(true).unwrap();
+        let from = self.log.len();
+        let mut buf = [0u8; 4096];
+        loop {
+            match self.sock.recv(&mut buf) {
+                Ok(n) => {
+                    let now = Instant::now();
+                    for l in String::from_utf8_lossy(&buf[..n]).lines() {
+                        self.log.push((now, l.to_string()));
+                    }
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
+                Err(e) => panic!("notify socket: {e}"),
+            }
+        }
+        self.sock.set_nonblocking(false).unwrap();
+        self.log.len() - from
+    }
+
     /// Every message received during the next `span`.
     fn collect(&mut self, span: Duration) -> Vec<(Instant, String)> {
         let from = self.log.len();
@@ -183,8 +204,9 @@ fn notify_ready_after_first_tick_watchdog_from_the_tick_thread_reload_and_stop()
     // would restart the unit.
     std::fs::write(&stall, b"").unwrap();
     // The main thread sees the file within 20 ms; leave room for a loaded machine.
+    // Pings sent before the stall took effect are still queued: drop them.
     std::thread::sleep(Duration::from_millis(600));
-    notify.collect(Duration::ZERO);
+    notify.drain();
     let stalled = watchdog_pings(&notify.collect(3 * watchdog));
     assert!(
         stalled.is_empty(),
