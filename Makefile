@@ -1,4 +1,4 @@
-# Build and install stictiond and plantsim as system services.
+# Build and install stictiond, stictiond-gateway and plantsim as system services.
 #
 #   make                      build the release binaries, man pages and shell completions
 #   sudo make install         install under PREFIX (/usr/local), units, /etc/stictiond, the user
@@ -30,7 +30,7 @@ FISHCOMPDIR ?= $(DATADIR)/fish/vendor_completions.d
 CARGO       ?= cargo
 DESTDIR     ?=
 
-BINARIES := stictiond plantsim
+BINARIES := stictiond stictiond-gateway plantsim
 UNITS    := stictiond.service plantsim.service stictiond-gateway.service
 # Cargo profile of the installed binaries: `production` (LTO, Cargo.toml says why); PROFILE=release
 # reuses the binaries of `cargo build --release` (the CI rig test does).

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Latency from a Modbus write of OP to the answering command readable back, through the whole
-chain pymodbus -> stictiond gateway -> iceoryx2 -> stictiond run -> iceoryx2 -> gateway -> pymodbus.
+chain pymodbus -> stictiond-gateway -> iceoryx2 -> stictiond run -> iceoryx2 -> gateway -> pymodbus.
 
 Starts its own daemon and gateway (unique iceoryx2 prefix, free loopback port), then per sample:
 
@@ -91,7 +91,7 @@ def run_case(args, trigger, tick_ms, tmp, n):
     dlog, glog = os.path.join(tmp, f"d-{trigger}.log"), os.path.join(tmp, f"g-{trigger}.log")
     daemon = subprocess.Popen([args.stictiond, "run", "--config", daemon_toml],
                               stderr=open(dlog, "w"), stdout=subprocess.DEVNULL)
-    gateway = subprocess.Popen([args.stictiond, "gateway", "--config", gw_toml],
+    gateway = subprocess.Popen([args.gateway, "run", "--config", gw_toml],
                                stderr=open(glog, "w"), stdout=subprocess.DEVNULL)
     try:
         wait_line(glog, "gateway ready", gateway)
@@ -162,12 +162,16 @@ def run_case(args, trigger, tick_ms, tmp, n):
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--stictiond", default="target/release/stictiond")
+    p.add_argument("--gateway", default=None,
+                   help="the gateway binary (default: stictiond-gateway beside --stictiond)")
     p.add_argument("--samples", type=int, default=5000)
     p.add_argument("--warmup", type=int, default=200)
     p.add_argument("--tick-poll-us", type=float, default=200.0,
                    help="pause between polls in the tick case, so polling does not starve the daemon")
     p.add_argument("--json", action="store_true", help="print JSON only")
     args = p.parse_args()
+    if args.gateway is None:
+        args.gateway = os.path.join(os.path.dirname(args.stictiond), "stictiond-gateway")
     with tempfile.TemporaryDirectory() as tmp:
         results = [run_case(args, "event", 1000, tmp, args.samples),
                    run_case(args, "tick", 10, tmp, args.samples)]

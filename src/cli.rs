@@ -19,20 +19,55 @@ pub fn write_man_page(cmd: clap::Command, out: &mut dyn Write) -> std::io::Resul
 }
 
 /// Writes `NAME.1` and one `NAME-SUBCOMMAND.1` per visible subcommand into `dir` (created if
-/// missing); returns the files written, sorted.
+/// missing); returns the files written, sorted (only those: the binaries share a man directory).
 pub fn write_man_pages(cmd: clap::Command, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
-    let name = cmd.get_name().to_string();
+    fn generate(cmd: clap::Command, dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
+        for sub in cmd.get_subcommands().filter(|s| !s.is_hide_set()).cloned() {
+            generate(sub, dir, out)?;
+        }
+        out.push(clap_mangen::Man::new(cmd).generate_to(dir)?);
+        Ok(())
+    }
     std::fs::create_dir_all(dir)?;
-    clap_mangen::generate_to(cmd, dir)?;
-    let mut pages: Vec<PathBuf> = std::fs::read_dir(dir)?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            let f = p.file_name().unwrap_or_default().to_string_lossy();
-            f.ends_with(".1") && (f == format!("{name}.1") || f.starts_with(&format!("{name}-")))
-        })
-        .collect();
+    // As clap_mangen::generate_to: subcommands named NAME-SUB, no page for `help`.
+    let mut cmd = cmd.disable_help_subcommand(true);
+    cmd.build();
+    let mut pages = Vec::new();
+    generate(cmd, dir, &mut pages)?;
     pages.sort();
     Ok(pages)
+}
+
+/// The `man` subcommand of each binary: `cmd`'s page to stdout, or with `out` every page into that
+/// directory (the files written are printed, one per line).
+pub fn man_command(cmd: clap::Command, out: Option<&Path>) -> Result<(), Failure> {
+    match out {
+        None => write_man_page(cmd, &mut std::io::stdout()).map_err(fail),
+        Some(dir) => {
+            let pages =
+                write_man_pages(cmd, dir).map_err(|e| fail(format!("{}: {e}", dir.display())))?;
+            for p in pages {
+                println!("{}", p.display());
+            }
+            Ok(())
+        }
+    }
+}
+
+/// The `check-config` subcommand of each binary: loads and validates `file` as a `T`, then prints
+/// it with every default filled in (itself a valid configuration).
+pub fn check_config_command<T>(file: &Path) -> Result<(), Failure>
+where
+    T: serde::de::DeserializeOwned + serde::Serialize + crate::config::Validate,
+{
+    let cfg: T = crate::config::load(file)?;
+    let text = toml::to_string_pretty(&cfg).map_err(fail)?;
+    println!(
+        "# {}: valid; effective configuration with defaults filled in",
+        file.display()
+    );
+    print!("{text}");
+    Ok(())
 }
 
 /// Why a command of one of the binaries failed: the message printed after the binary's name, and

@@ -1,5 +1,6 @@
-//! `stictiond demo`: the daemon and the simulated plant as two processes over iceoryx2, running the
-//! seed experiment for every paper case at once (one loop per case), then a comparison table.
+//! `plantsim demo`: the daemon (`stictiond run`) and the simulated plant (`plantsim run`) as two
+//! processes over iceoryx2, running the seed experiment for every paper case at once (one loop per
+//! case), then a comparison table.
 
 use crate::analysis::Metrics;
 use crate::config::{self, ConfigError, HilMode, SimConfig};
@@ -71,11 +72,26 @@ pub fn daemon_config_for(cfg: &SimConfig, tick_ms: u64, prefix: &str) -> String 
     s
 }
 
-/// Runs the demo and returns the printed report.
+/// The `stictiond` binary the demo starts: `explicit` if given, else the one beside the running
+/// executable (`target/release/`, or the install's bin directory), else `stictiond` from `PATH`.
+pub fn find_stictiond(explicit: Option<&Path>) -> std::path::PathBuf {
+    if let Some(p) = explicit {
+        return p.to_path_buf();
+    }
+    std::env::current_exe()
+        .ok()
+        .map(|exe| exe.with_file_name("stictiond"))
+        .filter(|p| p.is_file())
+        .unwrap_or_else(|| "stictiond".into())
+}
+
+/// Runs the demo with the daemon binary `stictiond` (the plant is this executable's `run`, i.e.
+/// `plantsim run`) and returns the printed report.
 pub fn run(
     config_path: Option<&Path>,
     tick_ms: u64,
     out: Option<&Path>,
+    stictiond: &Path,
 ) -> Result<String, DemoError> {
     let (mut cfg, text): (SimConfig, String) = match config_path {
         Some(p) => (
@@ -115,15 +131,20 @@ pub fn run(
     let plant_toml = dir.join("plantsim.toml");
     std::fs::write(&plant_toml, toml::to_string(&plant_doc).map_err(run_err)?).map_err(run_err)?;
 
-    let stictiond = std::env::current_exe().map_err(run_err)?;
+    let plantsim = std::env::current_exe().map_err(run_err)?;
     let started = Instant::now();
     let mut daemon = Reaped(Some(
-        Command::new(&stictiond)
+        Command::new(stictiond)
             .args(["run", "--config"])
             .arg(&daemon_toml)
             .stdin(Stdio::null())
             .spawn()
-            .map_err(|e| run_err(format!("starting {}: {e}", stictiond.display())))?,
+            .map_err(|e| {
+                run_err(format!(
+                    "starting the daemon {}: {e} (build both binaries: cargo build --release; or name it with --stictiond)",
+                    stictiond.display()
+                ))
+            })?,
     ));
     // Wait until the daemon answers status: ports open, first tick done.
     let channel = crate::ipc::Channel::new(&cfg.hil.namespace, Some(&prefix)).map_err(run_err)?;
@@ -151,10 +172,9 @@ pub fn run(
         }
     }
     let csv = dir.join("run.csv");
-    // The plant is a second process too: this binary's hidden `plant` subcommand runs the same code
-    // as `plantsim run`, so the demo needs no other binary.
-    let plant = Command::new(&stictiond)
-        .args(["plant", "--config"])
+    // The plant is a second process too: `plantsim run` (this executable).
+    let plant = Command::new(&plantsim)
+        .args(["run", "--config"])
         .arg(&plant_toml)
         .arg("--csv")
         .arg(&csv)
@@ -183,7 +203,7 @@ pub fn run(
     let mut report = String::new();
     let _ = writeln!(
         report,
-        "stictiond demo: daemon and plant as two processes over iceoryx2, {} loops, plant ticking every {} ms,\n\
+        "plantsim demo: daemon and plant as two processes over iceoryx2, {} loops, plant ticking every {} ms,\n\
          daemon woken by each OP sample (event trigger, {} ms deadline); {} samples each ({:.1} s)\n",
         cases.len(),
         tick_ms,

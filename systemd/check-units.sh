@@ -12,16 +12,16 @@
 #     read (raw frames through bash's /dev/tcp); every call must be in the unit's allow list
 #     (skipped with a message if strace is missing).
 #
-# Usage: systemd/check-units.sh [BINDIR]   (BINDIR: where stictiond and plantsim are; default
+# Usage: systemd/check-units.sh [BINDIR]   (BINDIR: where the three binaries are; default
 # target/release, built with `cargo build --release`)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BINDIR=$(realpath "${1:-target/release}")
 MAX_EXPOSURE=${MAX_EXPOSURE:-3.0}
 UNITS=(stictiond plantsim stictiond-gateway)
-BINARIES=(stictiond plantsim)
+BINARIES=(stictiond stictiond-gateway plantsim)
 
-for b in stictiond plantsim; do
+for b in "${BINARIES[@]}"; do
     [[ -x $BINDIR/$b ]] || { echo "check-units: $BINDIR/$b missing (cargo build --release)" >&2; exit 1; }
 done
 command -v systemd-analyze >/dev/null || { echo "check-units: systemd-analyze missing (apt-get install systemd)" >&2; exit 1; }
@@ -140,7 +140,7 @@ daemon=$(pgrep -P "$daemon_pid" -x stictiond || true)
 port=$(( 20000 + $$ % 20000 ))
 sed -e 's/^namespace = "stictiond"/namespace = "check_units"/' -e "s/^listen = \"127.0.0.1:5020\"/listen = \"127.0.0.1:$port\"/" \
     -e "s|^# root_path = .*|root_path = \"$root\"\nprefix = \"$prefix\"|" config/gateway.toml > "$work/g.toml"
-strace -f -qq -o "$work/gateway.trace" "$BINDIR/stictiond" gateway --config "$work/g.toml" 2> "$work/g.log" &
+strace -f -qq -o "$work/gateway.trace" "$BINDIR/stictiond-gateway" run --config "$work/g.toml" 2> "$work/g.log" &
 gateway_pid=$!
 reply=
 for _ in $(seq 50); do
@@ -154,7 +154,7 @@ for _ in $(seq 50); do
     fi 2> /dev/null
     sleep 0.1
 done
-gateway=$(pgrep -P "$gateway_pid" -x stictiond || true)
+gateway=$(pgrep -P "$gateway_pid" -f "^$BINDIR/stictiond-gateway run" || true)
 kill -TERM "${gateway:-$gateway_pid}"; wait "$gateway_pid" || true
 gateway_pid=
 # Write echoed (fc 16, address 0, 2 registers); the read returns 38 bytes starting with OP = 50.0.

@@ -1,4 +1,4 @@
-//! The command-line tools around the daemon: `check-config` of both binaries, `--help` with
+//! The command-line tools around the daemon: `check-config` of the three binaries, `--help` with
 //! examples for every subcommand, shell completions and man pages generated from the clap
 //! definitions.
 
@@ -34,7 +34,7 @@ fn subcommands(binary: &str) -> Vec<String> {
         }
     }
     assert!(
-        subs.len() >= 4,
+        subs.len() >= 2,
         "{binary} --help lists its subcommands:\n{text}"
     );
     subs
@@ -42,7 +42,7 @@ fn subcommands(binary: &str) -> Vec<String> {
 
 #[test]
 fn every_subcommand_help_has_an_example() {
-    for binary in ["stictiond", "plantsim"] {
+    for binary in ["stictiond", "stictiond-gateway", "plantsim"] {
         let mut subs = subcommands(binary);
         subs.extend(["completions".to_string(), "man".to_string()]);
         for sub in subs {
@@ -84,8 +84,9 @@ fn check_config_round_trips(binary: &str, file: &Path) {
 }
 
 #[test]
-fn check_config_prints_the_effective_configuration_of_both_kinds() {
+fn check_config_prints_the_effective_configuration_of_every_kind() {
     check_config_round_trips("stictiond", &root().join("config/stictiond.toml"));
+    check_config_round_trips("stictiond-gateway", &root().join("config/gateway.toml"));
     for f in ["plantsim.toml", "paper.toml"] {
         check_config_round_trips("plantsim", &root().join("config").join(f));
     }
@@ -127,7 +128,7 @@ fn check_config_prints_the_effective_configuration_of_both_kinds() {
 
 #[test]
 fn completions_know_every_subcommand() {
-    for binary in ["stictiond", "plantsim"] {
+    for binary in ["stictiond", "stictiond-gateway", "plantsim"] {
         let subs = subcommands(binary);
         for shell in ["bash", "zsh", "fish", "elvish", "powershell"] {
             let out = run(bin(binary), &["completions", shell]);
@@ -148,7 +149,7 @@ fn completions_know_every_subcommand() {
 #[test]
 fn man_pages_cover_every_subcommand() {
     let dir = tempfile::tempdir().unwrap();
-    for binary in ["stictiond", "plantsim"] {
+    for binary in ["stictiond", "stictiond-gateway", "plantsim"] {
         let out = run(bin(binary), &["man", "--out", dir.path().to_str().unwrap()]);
         assert!(
             out.status.success(),

@@ -1,4 +1,4 @@
-//! Integration tests of `stictiond gateway` as a real process between a DCS and the daemon.
+//! Integration tests of `stictiond-gateway` as a real process between a DCS and the daemon.
 //!
 //! The DCS is played by clients this project did not write: pymodbus and asyncua, driven by the
 //! scripts under tests/clients/ (installed by `.ci/run`). The plant simulator talks to the gateway
@@ -205,11 +205,11 @@ fn gateway_config(rig: &Rig, name: &str, sections: &str, loops: &str) -> GwConfi
 
 const MODBUS_ONLY: &str = "[modbus]\nlisten = \"@MODBUS@\"\n";
 
-/// Starts `stictiond gateway` and waits for its "gateway ready" line.
+/// Starts `stictiond-gateway run` and waits for its "gateway ready" line.
 fn start_gateway(rig: &Rig, cfg: &GwConfig) -> Proc {
     let mut p = rig.spawn(
-        "stictiond",
-        &["gateway", "--config", cfg.path.to_str().unwrap()],
+        "stictiond-gateway",
+        &["run", "--config", cfg.path.to_str().unwrap()],
     );
     let until = Instant::now() + Duration::from_secs(20);
     while !p.stderr().contains("gateway ready") {
@@ -829,8 +829,8 @@ fn gateway_config_errors_exit_78_naming_the_key_and_a_busy_port_says_which() {
     ] {
         let g = gateway_config(&rig, "bad.toml", sections, loops);
         let out = run(
-            bin("stictiond"),
-            &["gateway", "--config", g.path.to_str().unwrap()],
+            bin("stictiond-gateway"),
+            &["run", "--config", g.path.to_str().unwrap()],
         );
         assert_eq!(out.status.code(), Some(78), "{sections} {loops}");
         let err = String::from_utf8_lossy(&out.stderr);
@@ -846,8 +846,8 @@ fn gateway_config_errors_exit_78_naming_the_key_and_a_busy_port_says_which() {
         "[[loop]]\nid = 1\n",
     );
     let out = run(
-        bin("stictiond"),
-        &["gateway", "--config", g.path.to_str().unwrap()],
+        bin("stictiond-gateway"),
+        &["run", "--config", g.path.to_str().unwrap()],
     );
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);

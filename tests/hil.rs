@@ -635,3 +635,47 @@ fn cpu_dma_latency_request_is_held_while_running_and_released_at_stop() {
         }
     }
 }
+
+/// The README's main job: `plantsim demo` finds the daemon beside itself, runs both processes over
+/// iceoryx2 and prints the comparison; the knocker and the fast dither reduce the PV limit cycle.
+#[test]
+fn plantsim_demo_runs_the_daemon_beside_it_and_prints_the_comparison() {
+    let _serial = timing_lock();
+    let rig = Rig::new("demo");
+    let out_dir = rig.path("demo");
+    let out = run(
+        bin("plantsim"),
+        &["demo", "--out", out_dir.to_str().unwrap()],
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "plantsim demo failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The first number after a case's label is its HIL PV amplitude.
+    let pv_amp = |label: &str| -> f64 {
+        let line = stdout
+            .lines()
+            .find(|l| l.starts_with(label) && l[label.len()..].starts_with(' '))
+            .unwrap_or_else(|| panic!("no row for {label}:\n{stdout}"));
+        line[label.len()..]
+            .split_whitespace()
+            .next()
+            .and_then(|t| t.parse().ok())
+            .unwrap_or_else(|| panic!("no PV amplitude in {line:?}"))
+    };
+    let none = pv_amp("none");
+    assert!(none > 6.0, "uncompensated limit cycle kept: {none}");
+    assert!(pv_amp("knocker") < 0.9 * none, "{stdout}");
+    assert!(pv_amp("sinusoid 8*2pi/T") < 0.6 * none, "{stdout}");
+    assert!(pv_amp("sinusoid 2pi/T") > none, "{stdout}");
+    for id in 1..=4 {
+        assert!(
+            out_dir.join(format!("run-{id}.csv")).is_file(),
+            "recording of loop {id} in {}",
+            out_dir.display()
+        );
+    }
+    assert!(out_dir.join("report/report.html").is_file(), "{stdout}");
+}

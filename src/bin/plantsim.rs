@@ -9,7 +9,7 @@ use stictiond::report::{AnalysedRun, RunOptions, RunParams};
 use stictiond::valve::{ModelKind, Span, Valve};
 
 /// Plant simulator and offline tools for stictiond: closed-loop simulation, the seed-paper
-/// replication, valve replay of historian data, and the hardware-in-the-loop plant.
+/// replication, valve replay of historian data, the hardware-in-the-loop plant, and the demo.
 #[derive(Parser)]
 #[command(name = "plantsim", version, about, long_about = None)]
 struct Cli {
@@ -181,6 +181,25 @@ enum Command {
         #[arg(long, default_value_t = 100.0)]
         span_max: f64,
     },
+    /// Start the daemon (`stictiond run`) and the simulated plant (`plantsim run`) as two processes
+    /// over iceoryx2, run the seed experiment at a 10 ms tick for none, knocker and sinusoid, and
+    /// print the comparison (recordings and an HTML report with figures go to --out).
+    ///
+    /// Example: plantsim demo
+    Demo {
+        /// Experiment configuration (default: the built-in copy of config/paper.toml).
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+        /// Tick period of both processes, ms.
+        #[arg(long, default_value_t = 10)]
+        tick_ms: u64,
+        /// Directory for the recordings (default: a new directory under the system temp dir).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// The daemon binary (default: `stictiond` beside plantsim, else from PATH).
+        #[arg(long, value_name = "PATH")]
+        stictiond: Option<PathBuf>,
+    },
     /// Validate a simulator configuration and print it with every default filled in.
     ///
     /// The output is itself a valid configuration (the same loop, every key written out).
@@ -274,33 +293,27 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
-        Command::CheckConfig { file } => {
-            let cfg: SimConfig = config::load(&file)?;
-            let text = toml::to_string_pretty(&cfg).map_err(fail)?;
-            println!(
-                "# {}: valid; effective configuration with defaults filled in",
-                file.display()
-            );
-            print!("{text}");
+        Command::CheckConfig { file } => stictiond::cli::check_config_command::<SimConfig>(&file),
+        Command::Demo {
+            config,
+            tick_ms,
+            out,
+            stictiond,
+        } => {
+            let daemon = stictiond::demo::find_stictiond(stictiond.as_deref());
+            let report = stictiond::demo::run(config.as_deref(), tick_ms, out.as_deref(), &daemon)
+                .map_err(|e| match e {
+                    stictiond::demo::DemoError::Config(c) => Failure::from(c),
+                    other => fail(other),
+                })?;
+            print!("{report}");
             Ok(())
         }
         Command::Completions { shell } => {
             stictiond::cli::write_completions(Cli::command(), shell, &mut std::io::stdout());
             Ok(())
         }
-        Command::Man { out } => match out {
-            None => {
-                stictiond::cli::write_man_page(Cli::command(), &mut std::io::stdout()).map_err(fail)
-            }
-            Some(dir) => {
-                let pages = stictiond::cli::write_man_pages(Cli::command(), &dir)
-                    .map_err(|e| fail(format!("{}: {e}", dir.display())))?;
-                for p in pages {
-                    println!("{}", p.display());
-                }
-                Ok(())
-            }
-        },
+        Command::Man { out } => stictiond::cli::man_command(Cli::command(), out.as_deref()),
         Command::Simulate {
             config,
             csv,

@@ -1,4 +1,6 @@
-//! `stictiond`: the stiction-compensation daemon and its tools.
+//! `stictiond`: the stiction-compensation daemon and its operator tools (status, ctl,
+//! check-config). Nothing else: the DCS bridge is `stictiond-gateway`, the simulated plant and the
+//! demo are `plantsim`, so the binary a plant runs carries only the daemon's code (resident memory).
 
 use clap::{CommandFactory, Parser, Subcommand};
 use std::path::PathBuf;
@@ -48,16 +50,6 @@ enum Command {
         #[arg(long, short)]
         config: PathBuf,
     },
-    /// Bridge a plant's control system (DCS) to the daemon: Modbus TCP and OPC UA servers on one
-    /// side, the daemon's iceoryx2 services on the other. A separate process; runs until
-    /// SIGTERM/SIGINT. The register map and the OPC UA objects are in docs/gateway.md.
-    ///
-    /// Example: stictiond gateway --config config/gateway.toml
-    Gateway {
-        /// Gateway configuration (TOML).
-        #[arg(long, short)]
-        config: PathBuf,
-    },
     /// Show each loop's method, state, last OP/command/quality, counters, and tick statistics.
     ///
     /// Example: stictiond status --config config/stictiond.toml --json
@@ -97,31 +89,6 @@ enum Command {
         /// Daemon configuration (TOML).
         file: PathBuf,
     },
-    /// The plant side of `demo` (same as `plantsim run`); started by `demo` as its second process.
-    #[command(hide = true)]
-    Plant {
-        /// Plant configuration.
-        #[arg(long, short)]
-        config: PathBuf,
-        /// Recording.
-        #[arg(long)]
-        csv: Option<PathBuf>,
-    },
-    /// Start the daemon and the simulated plant as two processes over iceoryx2, run the seed
-    /// experiment at a 10 ms tick for none, knocker and sinusoid, and print the comparison.
-    ///
-    /// Example: stictiond demo
-    Demo {
-        /// Experiment configuration (default: the built-in copy of config/paper.toml).
-        #[arg(long, short)]
-        config: Option<PathBuf>,
-        /// Tick period of both processes, ms.
-        #[arg(long, default_value_t = 10)]
-        tick_ms: u64,
-        /// Directory for the recordings (default: a new directory under the system temp dir).
-        #[arg(long)]
-        out: Option<PathBuf>,
-    },
     /// Print a shell completion script for stictiond to stdout.
     ///
     /// Examples:
@@ -149,10 +116,7 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if !matches!(
-        cli.command,
-        Command::Run { .. } | Command::Plant { .. } | Command::Gateway { .. }
-    ) {
+    if !matches!(cli.command, Command::Run { .. }) {
         // Tools end quietly when their output pipe closes (`stictiond status | head`); the daemon
         // keeps Rust's default (SIGPIPE ignored) so a closed log pipe never kills it.
         // SAFETY: setting a signal disposition at start-up, before any thread exists.
@@ -170,25 +134,9 @@ fn dispatch(cli: Cli) -> Result<(), Failure> {
             stictiond::cli::write_completions(Cli::command(), shell, &mut std::io::stdout());
             Ok(())
         }
-        Command::Man { out } => match out {
-            None => {
-                stictiond::cli::write_man_page(Cli::command(), &mut std::io::stdout()).map_err(fail)
-            }
-            Some(dir) => {
-                let pages = stictiond::cli::write_man_pages(Cli::command(), &dir)
-                    .map_err(|e| fail(format!("{}: {e}", dir.display())))?;
-                for p in pages {
-                    println!("{}", p.display());
-                }
-                Ok(())
-            }
-        },
+        Command::Man { out } => stictiond::cli::man_command(Cli::command(), out.as_deref()),
         Command::Run { config } => stictiond::daemon::run(&config).map_err(|e| match e {
             stictiond::daemon::DaemonError::Config(c) => Failure::from(c),
-            other => fail(other),
-        }),
-        Command::Gateway { config } => stictiond::gateway::run(&config).map_err(|e| match e {
-            stictiond::gateway::GatewayError::Config(c) => Failure::from(c),
             other => fail(other),
         }),
         Command::Status { target, json } => status(&target, json),
@@ -230,36 +178,7 @@ fn dispatch(cli: Cli) -> Result<(), Failure> {
             }
         }
         Command::CheckConfig { file } => {
-            let cfg: DaemonConfig = config::load(&file)?;
-            let text = toml::to_string_pretty(&cfg).map_err(fail)?;
-            println!(
-                "# {}: valid; effective configuration with defaults filled in",
-                file.display()
-            );
-            print!("{text}");
-            Ok(())
-        }
-        Command::Plant { config, csv } => {
-            let cfg: stictiond::config::SimConfig = config::load(&config)?;
-            stictiond::daemon::init_logging("warn");
-            let stop = std::sync::atomic::AtomicBool::new(false);
-            stictiond::plant::run(&cfg, cfg.run.samples, csv.as_deref(), &stop).map_err(fail)?;
-            Ok(())
-        }
-        Command::Demo {
-            config,
-            tick_ms,
-            out,
-        } => {
-            let report =
-                stictiond::demo::run(config.as_deref(), tick_ms, out.as_deref()).map_err(|e| {
-                    match e {
-                        stictiond::demo::DemoError::Config(c) => Failure::from(c),
-                        other => fail(other),
-                    }
-                })?;
-            print!("{report}");
-            Ok(())
+            stictiond::cli::check_config_command::<DaemonConfig>(&file)
         }
     }
 }

@@ -1,4 +1,4 @@
-//! Configuration of the DCS gateway (`stictiond gateway`) and of the plant simulator's gateway
+//! Configuration of the DCS gateway (`stictiond-gateway`) and of the plant simulator's gateway
 //! client (`plantsim run` with `hil.transport = "modbus"` or `"opcua"`). Every key is documented
 //! in `docs/gateway.md`.
 
@@ -374,9 +374,9 @@ pub enum HilTransport {
     /// Shared memory, straight to the daemon.
     #[default]
     Iceoryx2,
-    /// Modbus TCP to a `stictiond gateway`, as a DCS would.
+    /// Modbus TCP to a `stictiond-gateway`, as a DCS would.
     Modbus,
-    /// OPC UA to a `stictiond gateway`, as a DCS would.
+    /// OPC UA to a `stictiond-gateway`, as a DCS would.
     Opcua,
 }
 

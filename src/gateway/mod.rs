@@ -1,4 +1,4 @@
-//! `stictiond gateway`: a Modbus TCP and OPC UA gateway between a plant's control system (DCS) and
+//! `stictiond-gateway`: a Modbus TCP and OPC UA gateway between a plant's control system (DCS) and
 //! the daemon, as a process of its own (never on the daemon's tick thread).
 //!
 //! ```text

@@ -1,4 +1,4 @@
-//! The HIL plant as a DCS would be: it talks to a `stictiond gateway` over Modbus TCP (tokio-modbus
+//! The HIL plant as a DCS would be: it talks to a `stictiond-gateway` over Modbus TCP (tokio-modbus
 //! client) or OPC UA (async-opcua client) instead of iceoryx2, so the whole chain
 //! DCS protocol → gateway → daemon → gateway → valve runs.
 //!
@@ -300,7 +300,7 @@ async fn connect_opcua(cfg: &SimConfig) -> Result<OpcUaClient, HilError> {
             .values
             .iter()
             .position(|v| matches!(v, Variant::String(s) if s.as_ref() == crate::gateway::opcua::NAMESPACE_URI))
-            .ok_or_else(|| gw_err("the server has no stictiond gateway namespace"))? as u16,
+            .ok_or_else(|| gw_err("the server has no stictiond-gateway namespace"))? as u16,
         other => return Err(gw_err(format!("namespace array: {other:?}"))),
     };
     let nodes = (0..h.loops as usize)

@@ -32,6 +32,7 @@ pub fn bin(name: &str) -> &'static str {
     match name {
         "stictiond" => env!("CARGO_BIN_EXE_stictiond"),
         "plantsim" => env!("CARGO_BIN_EXE_plantsim"),
+        "stictiond-gateway" => env!("CARGO_BIN_EXE_stictiond-gateway"),
         _ => panic!("unknown binary {name}"),
     }
 }
