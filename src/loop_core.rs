@@ -180,9 +180,9 @@ impl LoopCore {
         self.comp.set_active(on);
     }
 
-    /// The configured method.
-    pub fn method(&self) -> &Method {
-        self.comp.method()
+    /// The current method's name (`Method::name`).
+    pub fn method_name(&self) -> &'static str {
+        self.comp.method_name()
     }
 
     /// The last accepted seq.

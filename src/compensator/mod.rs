@@ -228,7 +228,6 @@ enum State {
 /// A compensator: feed it every OP sample, it returns f_k.
 #[derive(Debug, Clone)]
 pub struct Compensator {
-    method: Method,
     state: State,
     active: bool,
     /// Samples since switch-on.
@@ -263,7 +262,6 @@ impl Compensator {
             },
         };
         Compensator {
-            method: method.clone(),
             state,
             active: false,
             n: 0,
@@ -271,9 +269,15 @@ impl Compensator {
         }
     }
 
-    /// The configured method.
-    pub fn method(&self) -> &Method {
-        &self.method
+    /// The method's name, as in the configuration (`Method::name`). The compensator keeps only its
+    /// running state, not a copy of the configuration: it sits in the tick's per-loop hot data.
+    pub fn method_name(&self) -> &'static str {
+        match self.state {
+            State::None => "none",
+            State::Knocker { .. } => "knocker",
+            State::Sinusoid(_) => "sinusoid",
+            State::ConstantReinforcement { .. } => "constant_reinforcement",
+        }
     }
 
     /// Whether the compensator is switched on.
@@ -381,6 +385,27 @@ mod tests {
             },
             1.0,
         )
+    }
+
+    #[test]
+    fn method_name_follows_the_method_it_was_built_from() {
+        for m in [
+            Method::None,
+            Method::Knocker {
+                amplitude: 1.0,
+                pulse_width: 1,
+                pulse_interval: 2,
+            },
+            Method::Sinusoid {
+                amplitude: 1.0,
+                omega: Some(0.3),
+                multiplier: None,
+                period: None,
+            },
+            Method::ConstantReinforcement { amplitude: 1.0 },
+        ] {
+            assert_eq!(Compensator::new(&m, 1.0).method_name(), m.name());
+        }
     }
 
     #[test]

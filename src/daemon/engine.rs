@@ -670,9 +670,9 @@ impl Engine {
                 o.name.clear();
                 o.name.push_str(&cold.cfg.name);
             }
-            if o.method != slot.core.method().name() {
+            if o.method != slot.core.method_name() {
                 o.method.clear();
-                o.method.push_str(slot.core.method().name());
+                o.method.push_str(slot.core.method_name());
             }
         }
     }
