@@ -1,5 +1,6 @@
 //! Running the daemon for real: the systemd notify protocol (READY, WATCHDOG from the tick thread,
-//! RELOADING, STOPPING) against a notify socket the test owns, real-time settings refused to an
+//! RELOADING, STOPPING) against a notify socket the test owns, a main thread that sleeps until it
+//! is needed, housekeeping threads off the tick's CPU, real-time settings refused to an
 //! unprivileged user, and the log format journald gets.
 
 mod common;
@@ -534,4 +535,110 @@ fn logs_are_plain_text_at_the_configured_level_with_periodic_tick_statistics() {
             "RUST_LOG={rust_log:?}:\n{err}"
         );
     }
+}
+
+/// `(thread name, voluntary context switches, CPUs it may run on)` of every thread of `pid`.
+fn threads_of(pid: i32) -> Vec<(String, u64, String)> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
+        let Ok(status) = std::fs::read_to_string(entry.unwrap().path().join("status")) else {
+            continue;
+        };
+        let field = |k: &str| {
+            status
+                .lines()
+                .find_map(|l| l.strip_prefix(k))
+                .map(|v| v.trim().to_string())
+                .unwrap_or_default()
+        };
+        out.push((
+            field("Name:"),
+            field("voluntary_ctxt_switches:").parse().unwrap_or(0),
+            field("Cpus_allowed_list:"),
+        ));
+    }
+    out
+}
+
+/// A kernel CPU list (`0-2,5`) expanded.
+fn parse_cpu_list(list: &str) -> Vec<usize> {
+    list.trim()
+        .split(',')
+        .flat_map(|r| match r.split_once('-') {
+            Some((a, b)) => (a.parse().unwrap()..=b.parse().unwrap()).collect::<Vec<usize>>(),
+            None => vec![r.parse().unwrap()],
+        })
+        .collect()
+}
+
+/// The CPUs this process may run on.
+fn allowed_cpus() -> Vec<usize> {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap();
+    parse_cpu_list(
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+            .unwrap(),
+    )
+}
+
+#[test]
+fn main_thread_sleeps_until_a_signal_and_housekeeping_keeps_off_the_tick_cpu() {
+    let rig = Rig::new("idle");
+    let cpus = allowed_cpus();
+    let tick_cpu = *cpus.last().unwrap();
+    let cfg = config(
+        &rig,
+        "d.toml",
+        "tick_period_ms = 10\nsummary_interval_s = 0",
+        &format!("[realtime]\ncpu = {tick_cpu}"),
+    );
+    let mut daemon = rig.start_daemon(&cfg);
+    let pid = daemon.pid();
+    let main_switches = |t: &[(String, u64, String)]| {
+        t.iter()
+            .find(|(n, _, _)| n == "stictiond")
+            .map(|(_, s, _)| *s)
+            .expect("main thread")
+    };
+    let before = threads_of(pid);
+    std::thread::sleep(Duration::from_secs(2));
+    let after = threads_of(pid);
+    // Polling every 20 ms would be about 100 wake-ups; nothing happened, so none are needed.
+    let woke = main_switches(&after) - main_switches(&before);
+    assert!(
+        woke <= 1,
+        "main thread woke {woke} times in 2 s with nothing to do"
+    );
+    // A signal still wakes it at once: SIGHUP reloads.
+    daemon.signal(libc::SIGHUP);
+    let until = Instant::now() + Duration::from_secs(5);
+    while !daemon.stderr().contains("configuration reloaded") {
+        assert!(Instant::now() < until, "no reload:\n{}", daemon.stderr());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let cpu_list = |name: &str| {
+        after
+            .iter()
+            .find(|(n, _, _)| n == name)
+            .map(|(_, _, c)| c.clone())
+            .unwrap_or_else(|| panic!("no {name} thread in {after:?}"))
+    };
+    assert_eq!(parse_cpu_list(&cpu_list("tick")), [tick_cpu], "{after:?}");
+    if cpus.len() > 1 {
+        for name in ["stictiond", "control"] {
+            let list = cpu_list(name);
+            assert!(
+                !parse_cpu_list(&list).contains(&tick_cpu),
+                "{name} may run on the tick's CPU {tick_cpu}: {list}"
+            );
+        }
+        assert!(daemon
+            .stderr()
+            .contains("main and control threads run on the other CPUs"));
+    } else {
+        eprintln!("one CPU only: the housekeeping affinity is not checked");
+    }
+    daemon.signal(libc::SIGTERM);
+    assert_eq!(daemon.wait_exit(Duration::from_secs(5)), Some(0));
 }

@@ -3,7 +3,10 @@
 //! * tick thread ([`tick`]): the only real-time thread; owns the OP subscriber and command publisher.
 //! * control thread ([`control`]): `status` and `ctl` requests, never blocking the tick.
 //! * main thread: signals (SIGTERM/SIGINT → shutdown with a final bypass; SIGHUP → reload),
-//!   periodic one-line statistics, systemd `READY=1`/`RELOADING=1`.
+//!   periodic one-line statistics, systemd `READY=1`/`RELOADING=1`. It sleeps in poll(2) until a
+//!   signal, the tick thread's end or the next statistics line: no periodic wake-ups.
+//!
+//! With `realtime.cpu`, the main and control threads run on the other CPUs (see [`rt::avoid_cpu`]).
 
 pub mod auto;
 pub mod control;
@@ -15,6 +18,9 @@ pub mod tick;
 use crate::config::{self, ConfigError, DaemonConfig};
 use crate::ipc::Channel;
 use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+use std::io::{Read, Write};
+use std::os::fd::AsRawFd;
+use std::os::unix::net::UnixStream;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -50,6 +56,63 @@ pub const STALL_FILE_ENV: &str = "STICTIOND_TEST_STALL_FILE";
 /// `mlock = true`, `mlockall` makes the whole stack resident, and Rust's default of 2 MiB per thread
 /// cost 2 MiB more.
 pub const THREAD_STACK_BYTES: usize = 1024 * 1024;
+
+/// How often the main thread looks at the test-only stall file, when one is named.
+#[cfg(feature = "test-hooks")]
+const STALL_POLL: Duration = Duration::from_millis(20);
+
+/// What wakes the main thread: SIGTERM/SIGINT/SIGHUP (a byte from signal-hook's self-pipe action)
+/// and the tick thread ending (a byte from [`WakeOnDrop`]).
+struct MainWake {
+    rx: UnixStream,
+    tx: UnixStream,
+}
+
+impl MainWake {
+    fn new() -> std::io::Result<MainWake> {
+        let (rx, tx) = UnixStream::pair()?;
+        rx.set_nonblocking(true)?;
+        tx.set_nonblocking(true)?;
+        Ok(MainWake { rx, tx })
+    }
+
+    /// Wakes the main thread on `signal` (besides any flag the signal sets).
+    fn on_signal(&self, signal: libc::c_int) -> std::io::Result<()> {
+        signal_hook::low_level::pipe::register(signal, self.tx.try_clone()?)?;
+        Ok(())
+    }
+
+    /// A handle another thread wakes the main thread with by dropping it.
+    fn waker(&self) -> std::io::Result<WakeOnDrop> {
+        Ok(WakeOnDrop(self.tx.try_clone()?))
+    }
+
+    /// Sleeps until woken or `timeout` passes (`None`: no timeout), then drains the wake bytes.
+    fn wait(&self, timeout: Option<Duration>) {
+        let ms = timeout.map_or(-1, |t| {
+            t.as_micros().div_ceil(1000).min(i32::MAX as u128) as i32
+        });
+        let mut pfd = libc::pollfd {
+            fd: self.rx.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd for the duration of the call. EINTR (a signal) is a wake-up too.
+        unsafe { libc::poll(&mut pfd, 1, ms) };
+        let mut buf = [0u8; 64];
+        while matches!((&self.rx).read(&mut buf), Ok(n) if n > 0) {}
+    }
+}
+
+/// Wakes the main thread when dropped (the tick thread holds one: its end, or its panic, is seen
+/// at once).
+struct WakeOnDrop(UnixStream);
+
+impl Drop for WakeOnDrop {
+    fn drop(&mut self) {
+        let _ = (&self.0).write(&[1]);
+    }
+}
 
 /// Sets up `tracing` for the daemon: `RUST_LOG` overrides `level`; no ANSI colour unless stderr is a
 /// terminal (journald gets plain text).
@@ -98,6 +161,17 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
     }
     signal_hook::flag::register(SIGHUP, Arc::clone(&hup))
         .map_err(|e| DaemonError::Startup(format!("SIGHUP: {e}")))?;
+    let wake = MainWake::new()
+        .and_then(|w| {
+            for sig in [SIGTERM, SIGINT, SIGHUP] {
+                w.on_signal(sig)?;
+            }
+            Ok(w)
+        })
+        .map_err(|e| DaemonError::Startup(format!("main thread wake-up pipe: {e}")))?;
+    let tick_waker = wake
+        .waker()
+        .map_err(|e| DaemonError::Startup(format!("main thread wake-up pipe: {e}")))?;
 
     let shared = Arc::new(Mutex::new(status::Shared::default()));
     let (inbox_tx, inbox_rx) = std::sync::mpsc::sync_channel(64);
@@ -128,7 +202,10 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
         std::thread::Builder::new()
             .name("tick".into())
             .stack_size(THREAD_STACK_BYTES)
-            .spawn(move || tick::run(setup))
+            .spawn(move || {
+                let _wake_main_at_end = tick_waker;
+                tick::run(setup)
+            })
             .map_err(|e| DaemonError::Startup(format!("spawn tick thread: {e}")))?
     };
     let rt_outcomes = match ready_rx.recv_timeout(Duration::from_secs(30)) {
@@ -148,6 +225,17 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
         }
     };
 
+    // Housekeeping off the tick's CPU; the control thread started below inherits it.
+    match rt::avoid_cpu(cfg.realtime.cpu) {
+        rt::RtOutcome::Applied => info!(
+            tick_cpu = cfg.realtime.cpu,
+            "main and control threads run on the other CPUs"
+        ),
+        rt::RtOutcome::Refused(e) => {
+            warn!(error = %e, "could not move the main and control threads off the tick's CPU")
+        }
+        rt::RtOutcome::Skipped => {}
+    }
     let info_static = control::StaticInfo {
         tick_period_ms: cfg.daemon.tick_period_ms,
         trigger: cfg.daemon.trigger,
@@ -180,10 +268,22 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
     );
 
     let summary_every = cfg.daemon.summary_interval_s;
+    let summary_interval = Duration::try_from_secs_f64(summary_every)
+        .ok()
+        .filter(|d| !d.is_zero());
     let mut last_summary = Instant::now();
     let mut failed_reloads = 0u64;
     while !term.load(Ordering::Relaxed) {
-        std::thread::sleep(Duration::from_millis(20));
+        #[allow(unused_mut)]
+        let mut timeout = summary_interval.map(|d| d.saturating_sub(last_summary.elapsed()));
+        #[cfg(feature = "test-hooks")]
+        if stall_file.is_some() {
+            timeout = Some(timeout.map_or(STALL_POLL, |t| t.min(STALL_POLL)));
+        }
+        wake.wait(timeout);
+        if term.load(Ordering::Relaxed) {
+            break;
+        }
         if hup.swap(false, Ordering::Relaxed) {
             let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Reloading]);
             match config::load::<DaemonConfig>(path) {
@@ -215,7 +315,7 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
             term.store(true, Ordering::Relaxed);
             break;
         }
-        if summary_every > 0.0 && last_summary.elapsed().as_secs_f64() >= summary_every {
+        if summary_interval.is_some_and(|d| last_summary.elapsed() >= d) {
             last_summary = Instant::now();
             let r = control::status_report(&shared, &info_static);
             let stale = r

@@ -92,6 +92,36 @@ pub fn set_affinity(cpu: Option<usize>) -> RtOutcome {
     }
 }
 
+/// Moves the calling thread off `cpu` (the tick thread's): onto the other CPUs it may run on, so
+/// housekeeping threads (main, control) never preempt or share a core's caches with the tick.
+/// Threads the caller starts afterwards inherit it. Skipped without a `cpu`, or when `cpu` is the
+/// only CPU the thread may use.
+pub fn avoid_cpu(cpu: Option<usize>) -> RtOutcome {
+    let Some(cpu) = cpu else {
+        return RtOutcome::Skipped;
+    };
+    if cpu >= libc::CPU_SETSIZE as usize {
+        return RtOutcome::Skipped;
+    }
+    // SAFETY: cpu_set_t is plain data; CPU_* stay in bounds (checked above); 0 = calling thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        let size = std::mem::size_of::<libc::cpu_set_t>();
+        if libc::sched_getaffinity(0, size, &mut set) != 0 {
+            return RtOutcome::Refused(errno_text());
+        }
+        libc::CPU_CLR(cpu, &mut set);
+        if libc::CPU_COUNT(&set) == 0 {
+            return RtOutcome::Skipped;
+        }
+        if libc::sched_setaffinity(0, size, &set) == 0 {
+            RtOutcome::Applied
+        } else {
+            RtOutcome::Refused(errno_text())
+        }
+    }
+}
+
 /// Locks current and future memory (mlockall).
 pub fn lock_memory(on: bool) -> RtOutcome {
     if !on {
@@ -169,6 +199,45 @@ pub fn resident_bytes() -> Option<u64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The CPUs the calling thread may run on.
+    fn allowed_cpus() -> Vec<usize> {
+        // SAFETY: cpu_set_t is plain data; CPU_ISSET stays below CPU_SETSIZE.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            assert_eq!(
+                libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set),
+                0
+            );
+            (0..libc::CPU_SETSIZE as usize)
+                .filter(|&c| libc::CPU_ISSET(c, &set))
+                .collect()
+        }
+    }
+
+    #[test]
+    fn avoid_cpu_leaves_the_other_cpus_and_never_the_last_one() {
+        std::thread::spawn(|| {
+            assert_eq!(avoid_cpu(None), RtOutcome::Skipped);
+            let before = allowed_cpus();
+            let first = before[0];
+            if before.len() > 1 {
+                assert_eq!(avoid_cpu(Some(first)), RtOutcome::Applied);
+                let after = allowed_cpus();
+                assert_eq!(after, before[1..].to_vec());
+            }
+            // Down to one CPU: avoiding it would leave none, so the thread stays.
+            assert_eq!(
+                set_affinity(Some(before[before.len() - 1])),
+                RtOutcome::Applied
+            );
+            let only = allowed_cpus();
+            assert_eq!(avoid_cpu(Some(only[0])), RtOutcome::Skipped);
+            assert_eq!(allowed_cpus(), only);
+        })
+        .join()
+        .unwrap();
+    }
 
     #[test]
     fn sleep_until_reaches_the_deadline() {
