@@ -137,6 +137,16 @@ name = \"disturbed\"
     assert_eq!(a_knock["state"], "kept", "{a_knock:#}");
     assert_eq!(a_knock["reason"], "reduced");
     assert_eq!(a_knock["verdict"], "stiction");
+    // The status carries the evidence score the verdict came from.
+    let score = |a: &serde_json::Value| a["evidence"]["score"].as_f64().expect("evidence score");
+    assert!(
+        score(a_knock) >= stictiond::diagnosis::SCORE_STICTION,
+        "{a_knock:#}"
+    );
+    assert!(
+        score(a_dist) <= -stictiond::diagnosis::SCORE_STICTION,
+        "{a_dist:#}"
+    );
     assert_eq!(a_knock["params"]["method"], "knocker");
     let a = a_knock["params"]["amplitude"].as_f64().unwrap();
     assert!((1.5..=3.0).contains(&a), "a = S_est/2 with S = 5 %: {a}");

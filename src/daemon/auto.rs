@@ -144,6 +144,9 @@ pub struct Evidence {
     pub diagnosis: diagnosis::Reason,
     /// Indices voting stiction and no stiction.
     pub votes: [usize; 2],
+    /// Weighted evidence score in [−1, 1] the verdict came from (stiction at ≥ the threshold,
+    /// no stiction at ≤ its negative; `None` unless the loop oscillates).
+    pub score: Option<f64>,
     /// ACF regularity r of the control error (oscillating if > 1).
     pub regularity: Option<f64>,
     /// Oscillation period, s.
@@ -184,6 +187,7 @@ impl Assessment {
                 verdict: d.verdict,
                 diagnosis: d.reason,
                 votes: d.votes,
+                score: d.score,
                 regularity: o.regularity.map(|r| r.r),
                 period_s: o.period_s.map(|p| p.value),
                 pv_amplitude: o.pv.map(|c| c.amplitude.value),
@@ -889,6 +893,7 @@ pub fn log_event(ev: &super::engine::AutoEvent) {
     let e = st.evidence;
     let verdict = st.verdict.map_or("none", |v| v.name());
     let (votes_stiction, votes_no) = e.map_or((0, 0), |e| (e.votes[0], e.votes[1]));
+    let score = f(e.and_then(|e| e.score));
     let regularity = f(e.and_then(|e| e.regularity));
     let period_s = f(e.and_then(|e| e.period_s));
     let pv_amp = f(e.and_then(|e| e.pv_amplitude));
@@ -907,6 +912,7 @@ pub fn log_event(ev: &super::engine::AutoEvent) {
             verdict,
             votes_stiction,
             votes_no,
+            score,
             regularity,
             period_s,
             pv_amp,
@@ -927,6 +933,7 @@ pub fn log_event(ev: &super::engine::AutoEvent) {
             verdict,
             votes_stiction,
             votes_no,
+            score,
             regularity,
             period_s,
             pv_amp,
@@ -1027,6 +1034,7 @@ mod tests {
             verdict,
             diagnosis: reason,
             votes: [2, 0],
+            score: Some(0.8),
             regularity: Some(5.0),
             period_s: period,
             pv_amplitude: Some(8.0),

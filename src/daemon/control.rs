@@ -446,8 +446,14 @@ fn format_auto(l: &serde_json::Value) -> String {
         _ => {}
     }
     let verdict = a["verdict"].as_str().unwrap_or("-");
+    let score = &a["evidence"]["score"];
+    let score = if score.is_number() {
+        format!("score {}, ", num(score, 2))
+    } else {
+        String::new()
+    };
     line.push_str(&format!(
-        "  verdict {verdict} (assessments {}, confirmed {})",
+        "  verdict {verdict} ({score}assessments {}, confirmed {})",
         a["assessments"], a["confirmations"]
     ));
     if a["period_s"].is_number() {
