@@ -192,14 +192,18 @@ impl Daemon {
         std::fs::read_to_string(&self.stderr).unwrap_or_default()
     }
 
-    /// `stictiond status --json` through the real CLI.
+    /// `stictiond status --json` through the real CLI, run on [`crate::OTHER_CPU`]: the client's
+    /// start-up (an iceoryx2 node, tens of ms of CPU) must not land on the measured tick's CPU,
+    /// which the scheduler would pick whenever the other one is busy. cyclictest has no such
+    /// client; left unpinned, it put SCHED_OTHER ticks behind it in the "busy loop on the other
+    /// CPU" setting only.
     pub fn status(&self) -> Result<Value, String> {
-        let out = Command::new(stictiond())
-            .args(["status", "--json", "--timeout", "3", "--config"])
+        let mut cmd = Command::new(stictiond());
+        cmd.args(["status", "--json", "--timeout", "3", "--config"])
             .arg(&self.config)
-            .stdin(Stdio::null())
-            .output()
-            .map_err(|e| e.to_string())?;
+            .stdin(Stdio::null());
+        pin_to(&mut cmd, crate::OTHER_CPU);
+        let out = cmd.output().map_err(|e| e.to_string())?;
         if !out.status.success() {
             return Err(format!(
                 "stictiond status failed: {}",
@@ -307,15 +311,7 @@ impl Plant {
             .env_remove("RUST_LOG")
             .env_remove(stictiond::ipc::PREFIX_ENV);
         if let Some(cpu) = cpu {
-            // SAFETY: sched_setaffinity is async-signal-safe; the cpu_set_t is ours.
-            unsafe {
-                cmd.pre_exec(move || {
-                    let mut set: libc::cpu_set_t = std::mem::zeroed();
-                    libc::CPU_SET(cpu, &mut set);
-                    libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
-                    Ok(())
-                });
-            }
+            pin_to(&mut cmd, cpu);
         }
         let mut child = cmd
             .spawn()
@@ -358,5 +354,18 @@ impl Drop for Plant {
             let _ = c.kill();
             let _ = c.wait();
         }
+    }
+}
+
+/// Makes the process `cmd` starts run on `cpu` only (set between fork and exec).
+fn pin_to(cmd: &mut Command, cpu: usize) {
+    // SAFETY: sched_setaffinity is async-signal-safe; the cpu_set_t is ours.
+    unsafe {
+        cmd.pre_exec(move || {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+            Ok(())
+        });
     }
 }
