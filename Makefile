@@ -66,6 +66,8 @@ install: all
 	  $(DESTDIR)$(BASHCOMPDIR) $(DESTDIR)$(ZSHCOMPDIR) $(DESTDIR)$(FISHCOMPDIR)
 	for b in $(BINARIES); do install -m 0755 $(RELEASE)/$$b $(DESTDIR)$(BINDIR)/$$b || exit 1; done
 	install -m 0644 $(GEN)/man1/*.1 $(DESTDIR)$(MANDIR)/man1/
+	# The page of a subcommand that moved to another binary (stictiond demo: now plantsim demo).
+	rm -f $(DESTDIR)$(MANDIR)/man1/stictiond-demo.1
 	for b in $(BINARIES); do \
 	  install -m 0644 $(GEN)/bash/$$b $(DESTDIR)$(BASHCOMPDIR)/$$b && \
 	  install -m 0644 $(GEN)/zsh/_$$b $(DESTDIR)$(ZSHCOMPDIR)/_$$b && \
@@ -115,7 +117,7 @@ check-units: build
 deb: all
 	rm -rf target/deb-root
 	$(MAKE) --no-print-directory install PREFIX=/usr DESTDIR=$(CURDIR)/target/deb-root
-	strip --strip-debug target/deb-root/usr/bin/stictiond target/deb-root/usr/bin/plantsim
+	strip --strip-debug $(addprefix target/deb-root/usr/bin/,$(BINARIES))
 	$(CARGO) deb --no-build --locked
 
 clean-dist:

@@ -174,6 +174,8 @@ pub fn run(
     let csv = dir.join("run.csv");
     // The plant is a second process too: `plantsim run` (this executable).
     let plant = Command::new(&plantsim)
+        // Warnings only: its info lines would land in the middle of the report.
+        .env("RUST_LOG", "warn")
         .args(["run", "--config"])
         .arg(&plant_toml)
         .arg("--csv")

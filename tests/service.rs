@@ -642,3 +642,41 @@ fn main_thread_sleeps_until_a_signal_and_housekeeping_keeps_off_the_tick_cpu() {
     daemon.signal(libc::SIGTERM);
     assert_eq!(daemon.wait_exit(Duration::from_secs(5)), Some(0));
 }
+
+#[test]
+fn a_dead_tick_thread_ends_the_daemon_with_an_error_at_once() {
+    let rig = Rig::new("died");
+    // No statistics lines: nothing but the tick thread's end may wake the main thread.
+    let cfg = config(
+        &rig,
+        "d.toml",
+        "tick_period_ms = 10\nsummary_interval_s = 0",
+        "",
+    );
+    let stderr_path = rig.path("daemon.stderr");
+    let child = Command::new(bin("stictiond"))
+        .args(["run", "--config", cfg.to_str().unwrap()])
+        .env(stictiond::daemon::PANIC_AFTER_TICKS_ENV, "50")
+        .env_remove("NOTIFY_SOCKET")
+        .env_remove("WATCHDOG_USEC")
+        .env_remove("RUST_LOG")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&stderr_path).unwrap())
+        .spawn()
+        .unwrap();
+    let mut daemon = Proc {
+        child: Some(child),
+        stderr_path,
+    };
+    // 50 ticks are 0.5 s; then the process must be gone, with the runtime-error exit code.
+    assert_eq!(
+        daemon.wait_exit(Duration::from_secs(10)),
+        Some(1),
+        "stderr:\n{}",
+        daemon.stderr()
+    );
+    let log = daemon.stderr();
+    assert!(log.contains("tick thread ended unexpectedly"), "{log}");
+    assert!(log.contains("valve commands stopped"), "{log}");
+}

@@ -40,6 +40,13 @@ pub enum DaemonError {
     /// Anything else at start (threads, signals).
     #[error("{0}")]
     Startup(String),
+    /// The tick thread ended while the daemon was running (a bug: it only ends on shutdown). No
+    /// commands are published any more, so the process exits with an error for systemd to
+    /// restart it.
+    #[error(
+        "the tick thread ended unexpectedly; valve commands stopped (the daemon must be restarted)"
+    )]
+    TickThreadEnded,
 }
 
 /// Environment variable that enables the test-only stall hook: when the file it names exists, the
@@ -49,6 +56,12 @@ pub enum DaemonError {
 /// package's dev-dependency on itself) and a plain `cargo build` does not.
 #[cfg(feature = "test-hooks")]
 pub const STALL_FILE_ENV: &str = "STICTIOND_TEST_STALL_FILE";
+
+/// Environment variable of the test-only panic hook: the tick thread panics after this many ticks
+/// (used to prove the daemon exits with an error at once when its tick thread dies). Compiled only
+/// with the `test-hooks` feature, like [`STALL_FILE_ENV`].
+#[cfg(feature = "test-hooks")]
+pub const PANIC_AFTER_TICKS_ENV: &str = "STICTIOND_TEST_PANIC_AFTER_TICKS";
 
 /// Stack of the tick and control threads, bytes. Each uses about 210 KiB at its deepest (creating
 /// its iceoryx2 ports, which builds large values on the stack), so 1 MiB leaves about 5× margin.
@@ -82,9 +95,12 @@ impl MainWake {
         Ok(())
     }
 
-    /// A handle another thread wakes the main thread with by dropping it.
-    fn waker(&self) -> std::io::Result<WakeOnDrop> {
-        Ok(WakeOnDrop(self.tx.try_clone()?))
+    /// A handle another thread wakes the main thread with by dropping it; `ended` is set first.
+    fn waker(&self, ended: Arc<AtomicBool>) -> std::io::Result<WakeOnDrop> {
+        Ok(WakeOnDrop {
+            tx: self.tx.try_clone()?,
+            ended,
+        })
     }
 
     /// Sleeps until woken or `timeout` passes (`None`: no timeout), then drains the wake bytes.
@@ -104,13 +120,18 @@ impl MainWake {
     }
 }
 
-/// Wakes the main thread when dropped (the tick thread holds one: its end, or its panic, is seen
-/// at once).
-struct WakeOnDrop(UnixStream);
+/// Sets `ended` and wakes the main thread when dropped (the tick thread holds one: its end, or
+/// its panic, is seen at once; the flag, not `JoinHandle::is_finished`, which turns true only a
+/// little after the thread's function has returned).
+struct WakeOnDrop {
+    tx: UnixStream,
+    ended: Arc<AtomicBool>,
+}
 
 impl Drop for WakeOnDrop {
     fn drop(&mut self) {
-        let _ = (&self.0).write(&[1]);
+        self.ended.store(true, Ordering::Release);
+        let _ = (&self.tx).write(&[1]);
     }
 }
 
@@ -169,8 +190,9 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
             Ok(w)
         })
         .map_err(|e| DaemonError::Startup(format!("main thread wake-up pipe: {e}")))?;
+    let tick_ended = Arc::new(AtomicBool::new(false));
     let tick_waker = wake
-        .waker()
+        .waker(Arc::clone(&tick_ended))
         .map_err(|e| DaemonError::Startup(format!("main thread wake-up pipe: {e}")))?;
 
     let shared = Arc::new(Mutex::new(status::Shared::default()));
@@ -273,9 +295,14 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
         .filter(|d| !d.is_zero());
     let mut last_summary = Instant::now();
     let mut failed_reloads = 0u64;
+    let mut tick_died = false;
     while !term.load(Ordering::Relaxed) {
         #[allow(unused_mut)]
         let mut timeout = summary_interval.map(|d| d.saturating_sub(last_summary.elapsed()));
+        // A SIGHUP that came before its wake-up byte was registered (start-up) set only the flag.
+        if hup.load(Ordering::Relaxed) {
+            timeout = Some(Duration::ZERO);
+        }
         #[cfg(feature = "test-hooks")]
         if stall_file.is_some() {
             timeout = Some(timeout.map_or(STALL_POLL, |t| t.min(STALL_POLL)));
@@ -310,8 +337,9 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
         if let Some(f) = &stall_file {
             stall.store(f.exists(), Ordering::Relaxed);
         }
-        if tick_thread.is_finished() && !term.load(Ordering::Relaxed) {
-            error!("tick thread ended unexpectedly");
+        if tick_ended.load(Ordering::Acquire) && !term.load(Ordering::Relaxed) {
+            error!("tick thread ended unexpectedly; stopping with an error");
+            tick_died = true;
             term.store(true, Ordering::Relaxed);
             break;
         }
@@ -339,6 +367,9 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
     info!("shutting down");
     let _ = tick_thread.join();
     let _ = ctl_thread.join();
+    if tick_died {
+        return Err(DaemonError::TickThreadEnded);
+    }
     info!("stopped");
     Ok(())
 }

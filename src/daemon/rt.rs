@@ -95,7 +95,7 @@ pub fn set_affinity(cpu: Option<usize>) -> RtOutcome {
 /// Moves the calling thread off `cpu` (the tick thread's): onto the other CPUs it may run on, so
 /// housekeeping threads (main, control) never preempt or share a core's caches with the tick.
 /// Threads the caller starts afterwards inherit it. Skipped without a `cpu`, or when `cpu` is the
-/// only CPU the thread may use.
+/// only CPU the thread may use, or not one it may use at all.
 pub fn avoid_cpu(cpu: Option<usize>) -> RtOutcome {
     let Some(cpu) = cpu else {
         return RtOutcome::Skipped;
@@ -109,6 +109,11 @@ pub fn avoid_cpu(cpu: Option<usize>) -> RtOutcome {
         let size = std::mem::size_of::<libc::cpu_set_t>();
         if libc::sched_getaffinity(0, size, &mut set) != 0 {
             return RtOutcome::Refused(errno_text());
+        }
+        // Not a CPU this thread may use (then the tick could not be pinned there either): nothing
+        // to leave.
+        if !libc::CPU_ISSET(cpu, &set) {
+            return RtOutcome::Skipped;
         }
         libc::CPU_CLR(cpu, &mut set);
         if libc::CPU_COUNT(&set) == 0 {
@@ -226,6 +231,11 @@ mod tests {
                 let after = allowed_cpus();
                 assert_eq!(after, before[1..].to_vec());
             }
+            // A CPU the thread may not use anyway: nothing to do.
+            let outside = (0..libc::CPU_SETSIZE as usize)
+                .find(|c| !before.contains(c))
+                .unwrap();
+            assert_eq!(avoid_cpu(Some(outside)), RtOutcome::Skipped);
             // Down to one CPU: avoiding it would leave none, so the thread stays.
             assert_eq!(
                 set_affinity(Some(before[before.len() - 1])),

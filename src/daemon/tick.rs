@@ -176,6 +176,10 @@ pub fn run(setup: TickSetup) {
     let mut next = now_ns() + t.period_ns;
     // Event mode waits on notifications; tick mode sleeps to the deadline.
     let event_mode = cfg.daemon.trigger == Trigger::Event;
+    #[cfg(feature = "test-hooks")]
+    let panic_after_ticks: Option<u64> = std::env::var(super::PANIC_AFTER_TICKS_ENV)
+        .ok()
+        .and_then(|v| v.parse().ok());
 
     while !term.load(Ordering::Relaxed) {
         // ---- wait ----
@@ -310,6 +314,13 @@ pub fn run(setup: TickSetup) {
         }
         t.values.exec.record(done.saturating_sub(wake).max(1));
         t.counters.ticks += 1;
+        #[cfg(feature = "test-hooks")]
+        if panic_after_ticks.is_some_and(|n| t.counters.ticks >= n) {
+            panic!(
+                "test hook: the tick thread panics after {} ticks",
+                t.counters.ticks
+            );
+        }
 
         // Watchdog from the tick thread only, after a successful tick.
         if watchdog_every_ns > 0 && done.saturating_sub(last_watchdog) >= watchdog_every_ns {
