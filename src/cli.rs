@@ -70,6 +70,25 @@ where
     Ok(())
 }
 
+/// The `main` of `stictiond` and `stictiond-gateway`: SIGPIPE back to its default for the tools
+/// (so `stictiond status | head` ends quietly), but not for a `long_running` command (the daemon,
+/// the gateway), which keeps Rust's default (ignored) so a closed log pipe never kills it; then
+/// `dispatch`, with a failure printed as `NAME: message` and its exit code.
+pub fn main_of(
+    name: &str,
+    long_running: bool,
+    dispatch: impl FnOnce() -> Result<(), Failure>,
+) -> std::process::ExitCode {
+    if !long_running {
+        // SAFETY: setting a signal disposition at start-up, before the command starts any thread.
+        unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
+    }
+    match dispatch() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(f) => f.report(name),
+    }
+}
+
 /// Why a command of one of the binaries failed: the message printed after the binary's name, and
 /// the process exit code (1 in general, [`crate::config::EXIT_CONFIG`] for a bad configuration).
 #[derive(Debug)]

@@ -653,22 +653,11 @@ fn a_dead_tick_thread_ends_the_daemon_with_an_error_at_once() {
         "tick_period_ms = 10\nsummary_interval_s = 0",
         "",
     );
-    let stderr_path = rig.path("daemon.stderr");
-    let child = Command::new(bin("stictiond"))
-        .args(["run", "--config", cfg.to_str().unwrap()])
-        .env(stictiond::daemon::PANIC_AFTER_TICKS_ENV, "50")
-        .env_remove("NOTIFY_SOCKET")
-        .env_remove("WATCHDOG_USEC")
-        .env_remove("RUST_LOG")
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(&stderr_path).unwrap())
-        .spawn()
-        .unwrap();
-    let mut daemon = Proc {
-        child: Some(child),
-        stderr_path,
-    };
+    let mut daemon = rig.spawn_env(
+        "stictiond",
+        &["run", "--config", cfg.to_str().unwrap()],
+        &[(stictiond::daemon::PANIC_AFTER_TICKS_ENV, "50")],
+    );
     // 50 ticks are 0.5 s; then the process must be gone, with the runtime-error exit code.
     assert_eq!(
         daemon.wait_exit(Duration::from_secs(10)),

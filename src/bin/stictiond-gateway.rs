@@ -57,16 +57,8 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if !matches!(cli.command, Command::Run { .. }) {
-        // Tools end quietly when their output pipe closes; the gateway itself keeps Rust's default
-        // (SIGPIPE ignored) so a closed log pipe never kills it.
-        // SAFETY: setting a signal disposition at start-up, before any thread exists.
-        unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
-    }
-    match dispatch(cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(f) => f.report("stictiond-gateway"),
-    }
+    let long_running = matches!(cli.command, Command::Run { .. });
+    stictiond::cli::main_of("stictiond-gateway", long_running, || dispatch(cli))
 }
 
 fn dispatch(cli: Cli) -> Result<(), Failure> {

@@ -116,16 +116,8 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if !matches!(cli.command, Command::Run { .. }) {
-        // Tools end quietly when their output pipe closes (`stictiond status | head`); the daemon
-        // keeps Rust's default (SIGPIPE ignored) so a closed log pipe never kills it.
-        // SAFETY: setting a signal disposition at start-up, before any thread exists.
-        unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
-    }
-    match dispatch(cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(f) => f.report("stictiond"),
-    }
+    let long_running = matches!(cli.command, Command::Run { .. });
+    stictiond::cli::main_of("stictiond", long_running, || dispatch(cli))
 }
 
 fn dispatch(cli: Cli) -> Result<(), Failure> {

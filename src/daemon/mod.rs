@@ -289,15 +289,13 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
         "ready: ports open, first tick done"
     );
 
-    let summary_every = cfg.daemon.summary_interval_s;
-    let summary_interval = Duration::try_from_secs_f64(summary_every)
+    let summary_interval = Duration::try_from_secs_f64(cfg.daemon.summary_interval_s)
         .ok()
         .filter(|d| !d.is_zero());
     let mut last_summary = Instant::now();
     let mut failed_reloads = 0u64;
     let mut tick_died = false;
     while !term.load(Ordering::Relaxed) {
-        #[allow(unused_mut)]
         let mut timeout = summary_interval.map(|d| d.saturating_sub(last_summary.elapsed()));
         // A SIGHUP that came before its wake-up byte was registered (start-up) set only the flag.
         if hup.load(Ordering::Relaxed) {

@@ -164,10 +164,16 @@ impl Rig {
 
     /// Starts `binary args...` with stderr captured to a file.
     pub fn spawn(&self, binary: &str, args: &[&str]) -> Proc {
+        self.spawn_env(binary, args, &[])
+    }
+
+    /// [`Rig::spawn`] with extra environment variables.
+    pub fn spawn_env(&self, binary: &str, args: &[&str], env: &[(&str, &str)]) -> Proc {
         let n = COUNTER.fetch_add(1, Ordering::Relaxed);
         let stderr_path = self.path(&format!("{binary}-{n}.stderr"));
         let child = Command::new(bin(binary))
             .args(args)
+            .envs(env.iter().copied())
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(std::fs::File::create(&stderr_path).unwrap())
