@@ -98,7 +98,15 @@ fn lockstep_hil_equals_offline_simulation_bit_for_bit() {
 fn free_running_compensation_reduces_pv_amplitude() {
     let _serial = timing_lock();
     let rig = Rig::new("free");
-    let dcfg = rig.daemon_config("d.toml", TICK_10MS, &paper_loops(186));
+    // The daemon ticks 5 times per plant sample, so each OP is answered well before the plant's
+    // next sample whatever the phase between the two clocks. At equal periods the answer comes in
+    // time or a sample late depending on that phase (fixed by the start times) and the wake-up
+    // jitter: the fast dither then lost half its effect in 2 of 6 runs (PV 4.8-5.5 against 2.58).
+    let dcfg = rig.daemon_config(
+        "d.toml",
+        "tick_period_ms = 2\nstale_ticks = 25\nsummary_interval_s = 0",
+        &paper_loops(186),
+    );
     let _daemon = rig.start_daemon(&dcfg);
     let pcfg = rig.plant_config(
         "p.toml",
@@ -132,6 +140,7 @@ fn free_running_compensation_reduces_pv_amplitude() {
         )
     };
     let (none, knocker, sin_slow, sin_fast) = (amp(1), amp(2), amp(3), amp(4));
+    eprintln!("free-running PV amplitudes: none {none:.3}, knocker {knocker:.3}, sinusoid 2pi/T {sin_slow:.3}, 8*2pi/T {sin_fast:.3}");
     assert!(
         none > 6.0,
         "uncompensated loop must keep its limit cycle, PV amplitude {none}"
