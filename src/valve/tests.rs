@@ -198,3 +198,26 @@ fn linear_valve_follows_input() {
     assert_eq!(v.step(12.5), 12.5);
     assert_eq!(v.step(101.0), 100.0);
 }
+
+/// Choudhury from rest (DESIGN.md §6): the first movement has no direction to go on with, so the
+/// valve slips once |x − y| > (S + J)/2, i.e. after (S + J)/2 of input, not S, and jumps by J.
+/// (The reference's sine run: S = 5, J = 4 slips at k = 4, x − 50 = 4.97.)
+#[test]
+fn choudhury_from_rest_slips_after_half_s_plus_j() {
+    for (s, j) in [(5.0, 4.0), (3.0, 1.0), (4.0, 0.0)] {
+        let mut v = Valve::new(ModelKind::Choudhury, s, j, Span::default());
+        v.step(50.0);
+        let up = ramp(&mut v, 50.0, 60.0);
+        let (i, jump) = first_jump(&up, 50.0);
+        let moved = up[i].0 - 50.0;
+        assert!(
+            (moved - (s + j) / 2.0).abs() <= STEP + 1e-9,
+            "S={s} J={j}: from rest the valve must slip after (S+J)/2 of input, moved {moved}"
+        );
+        assert!(
+            (jump - j).abs() <= STEP + 1e-9,
+            "S={s} J={j}: slip jump from rest must be J, got {jump}"
+        );
+        assert!(up[..i].iter().all(|&(_, y)| y == 50.0));
+    }
+}
