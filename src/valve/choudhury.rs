@@ -3,6 +3,16 @@
 use super::{sign, Span, StictionModel};
 
 /// Choudhury two-parameter stiction model (S: deadband + stickband, J: slip jump).
+///
+/// Follows the independent reference implementation whose logic DESIGN.md §6 gives in pseudo-code,
+/// step for step; tests/valve_reference.rs checks it bit for bit against two of that reference's runs
+/// (`shared/data/valve_reference`). A moving stem lags the input by (S − J)/2. A stuck valve whose
+/// input goes on the way it last moved (sign(x − x_ss)·sign(x_ss − y) = 1) slips once |x − x_ss| > J;
+/// otherwise, stuck from rest or after a reversal, once |x − y| > (S + J)/2. After a reversal that is
+/// an input movement of S; from rest (y = x_ss) it is only (S + J)/2, with a jump of J. With J > S the
+/// stem leads the input, so sign(x_ss − y) is the opposite of the last movement and a reversal needs
+/// an input movement of J, as the reference does. Input and output are clipped to the span (the
+/// reference has none; inside the span this changes nothing).
 #[derive(Debug, Clone)]
 pub struct Choudhury {
     s: f64,
@@ -13,9 +23,8 @@ pub struct Choudhury {
     y_prev: f64,
     v_prev: f64,
     stuck: bool,
+    /// Input at which the valve stuck.
     x_ss: f64,
-    /// Direction (+1/-1) of the last movement of the stem; 0 before it ever moved.
-    last_dir: f64,
 }
 
 impl Choudhury {
@@ -31,15 +40,12 @@ impl Choudhury {
             v_prev: 0.0,
             stuck: false,
             x_ss: 0.0,
-            last_dir: 0.0,
         }
     }
 
+    /// Output of a moving stem: it lags the input by (S − J)/2 in the direction of motion `v`.
     #[inline]
-    fn moving_output(&mut self, x: f64, v: f64) -> f64 {
-        if v != 0.0 {
-            self.last_dir = v;
-        }
+    fn moving(&self, x: f64, v: f64) -> f64 {
         x - v * (self.s - self.j) / 2.0
     }
 }
@@ -51,40 +57,41 @@ impl StictionModel for Choudhury {
             self.started = true;
             self.x_prev = x;
             self.y_prev = x;
+            self.x_ss = x;
             return x;
         }
         let v = sign(x - self.x_prev);
-        let y = if v == self.v_prev {
-            if self.stuck {
-                let threshold = if sign(x - self.x_ss) == self.last_dir {
-                    self.j
-                } else {
-                    self.s
-                };
-                if (x - self.x_ss).abs() > threshold {
+        let slip_band = (self.s + self.j) / 2.0;
+        let mut y = self.y_prev;
+        if v == self.v_prev {
+            // No change of direction (0 == 0 counts).
+            if !self.stuck {
+                y = self.moving(x, v);
+            } else if sign(x - self.x_ss) * sign(self.x_ss - y) == 1.0 {
+                // Stuck, the input goes on the way the valve last moved: slip jump J.
+                if (x - self.x_ss).abs() > self.j {
                     self.stuck = false;
-                    self.moving_output(x, v)
-                } else {
-                    self.y_prev
+                    y = self.moving(x, v);
                 }
-            } else {
-                self.moving_output(x, v)
+            } else if (x - y).abs() > slip_band {
+                // Stuck from rest, or after a reversal.
+                self.stuck = false;
+                y = self.moving(x, v);
             }
         } else {
+            // The input stops or reverses.
             if !self.stuck {
                 self.x_ss = self.x_prev;
             }
             if v == 0.0 {
                 self.stuck = true;
-                self.y_prev
-            } else if (x - self.y_prev).abs() > (self.s + self.j) / 2.0 {
+            } else if (x - y).abs() > slip_band {
                 self.stuck = false;
-                self.moving_output(x, v)
+                y = self.moving(x, v);
             } else {
                 self.stuck = true;
-                self.y_prev
             }
-        };
+        }
         let y = self.span.clip(y);
         self.x_prev = x;
         self.v_prev = v;

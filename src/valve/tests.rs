@@ -42,8 +42,15 @@ fn first_jump(trace: &[(f64, f64)], y_stuck: f64) -> (usize, f64) {
     (i, trace[i].1 - y_stuck)
 }
 
-/// Runs a triangle up (50 → 70) then down (70 → 30) and checks the reversal behaviour.
+/// Runs a triangle up (50 → 70) then down (70 → 30) and checks the reversal behaviour: stuck until
+/// the input moved S, then a slip jump of J.
 fn check_reversal(kind: ModelKind, s: f64, j: f64) {
+    check_reversal_needs(kind, s, j, s, j);
+}
+
+/// As [`check_reversal`], with the input movement `need` that ends the stick and the size `jump_by`
+/// of the slip after the reversal given explicitly.
+fn check_reversal_needs(kind: ModelKind, s: f64, j: f64, need: f64, jump_by: f64) {
     let mut v = Valve::new(kind, s, j, Span::default());
     v.step(50.0);
     // Drive up far enough that the valve is moving.
@@ -58,12 +65,12 @@ fn check_reversal(kind: ModelKind, s: f64, j: f64) {
     let (i, jump) = first_jump(&down, y_top);
     let moved = x_top - down[i].0;
     assert!(
-        (moved - s).abs() <= STEP + 1e-9,
-        "{kind:?} S={s} J={j}: stuck after reversal until input moved S, moved {moved}"
+        (moved - need).abs() <= STEP + 1e-9,
+        "{kind:?} S={s} J={j}: stuck after reversal until input moved {need}, moved {moved}"
     );
     assert!(
-        (jump + j).abs() <= STEP + 1e-9,
-        "{kind:?} S={s} J={j}: slip jump must be J downward, got {jump}"
+        (jump + jump_by).abs() <= STEP + 1e-9,
+        "{kind:?} S={s} J={j}: slip jump must be {jump_by} downward, got {jump}"
     );
     let (x_end, y_end) = *down.last().unwrap();
     assert!(
@@ -116,7 +123,14 @@ fn j_equal_s_has_no_offset() {
 fn j_greater_than_s_overshoots() {
     for kind in MODELS {
         let (s, j) = (2.0, 3.0);
-        check_reversal(kind, s, j);
+        if kind == ModelKind::Choudhury {
+            // The reference (DESIGN.md §6) tells "same direction" from sign(x_ss − y), which is
+            // the opposite of the last movement when the stem leads the input (J > S): a reversal is
+            // then held until the input moved J, and the stem jumps J + (J − S).
+            check_reversal_needs(kind, s, j, j, 2.0 * j - s);
+        } else {
+            check_reversal(kind, s, j);
+        }
         let mut v = Valve::new(kind, s, j, Span::default());
         v.step(50.0);
         let up = ramp_until_moved(&mut v, 50.0, 60.0);
