@@ -37,7 +37,12 @@ fn read_run(name: &str) -> Vec<(f64, f64)> {
         .map(|(i, line)| {
             let f: Vec<&str> = line.split(',').collect();
             assert_eq!(f.len(), 3, "{}: row {i}: {line}", path.display());
-            assert_eq!(f[0].parse::<usize>(), Ok(i), "{}: row {i}: k", path.display());
+            assert_eq!(
+                f[0].parse::<usize>(),
+                Ok(i),
+                "{}: row {i}: k",
+                path.display()
+            );
             let num = |s: &str| {
                 s.parse::<f64>()
                     .unwrap_or_else(|e| panic!("{}: row {i}: {s}: {e}", path.display()))
@@ -64,12 +69,7 @@ fn replay(name: &str, s: f64, j: f64, rows: usize) {
     if let Some(&k) = bad.first() {
         let from = k.saturating_sub(2);
         let context: Vec<String> = (from..(k + 2).min(run.len()))
-            .map(|i| {
-                format!(
-                    "k={i} x={} ref y={} ours y={}",
-                    run[i].0, run[i].1, got[i]
-                )
-            })
+            .map(|i| format!("k={i} x={} ref y={} ours y={}", run[i].0, run[i].1, got[i]))
             .collect();
         panic!(
             "{name}: {} of {} samples differ from the reference; first at k = {k}:\n  {}",
