@@ -286,3 +286,256 @@ fn valve_replays_a_million_rows() {
         "binary and library agree byte for byte"
     );
 }
+
+const STICTIOND: &str = env!("CARGO_BIN_EXE_stictiond");
+
+/// Runs `binary check-config <file with text>`, or `binary <sub> --config <file>`.
+fn run_binary(binary: &str, sub: &str, text: &str) -> Output {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("c.toml");
+    std::fs::write(&path, text).unwrap();
+    let mut cmd = Command::new(binary);
+    cmd.arg(sub);
+    if sub != "check-config" {
+        cmd.arg("--config");
+    }
+    cmd.arg(&path)
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap()
+}
+
+/// A daemon config: `[daemon]` keys, `[realtime]` keys, then `loops` loops with `loop_keys` each.
+fn daemon_toml(daemon: &str, realtime: &str, loops: usize, loop_keys: &str) -> String {
+    let mut s = format!("[daemon]\n{daemon}\n\n[realtime]\n{realtime}\n\n");
+    for id in 1..=loops {
+        s.push_str(&format!("[[loop]]\nid = {id}\n{loop_keys}\n"));
+    }
+    s
+}
+
+/// `text` passes `check-config` (exit 0).
+fn assert_accepted(binary: &str, text: &str, what: &str) {
+    let out = run_binary(binary, "check-config", text);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{what} is within its limit: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// `text` is refused with exit 78 and one line naming `key` and containing `reason`, by `sub`.
+fn assert_refused(binary: &str, sub: &str, text: &str, key: &str, reason: &str) {
+    let out = run_binary(binary, sub, text);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(78), "{key} over its limit: {err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
+    assert!(
+        err.contains(&format!(": {key}: ")) && err.contains(reason),
+        "{err} must name {key} and say {reason:?}"
+    );
+}
+
+/// Every numeric setting of the daemon's configuration has an upper limit, enforced at load: the
+/// value at the limit passes, the next one is refused with exit 78 naming the key and the limit.
+#[test]
+fn daemon_settings_at_and_just_over_their_limits() {
+    let max = stictiond::config::MAX_LOOPS;
+    assert_eq!(max, 10_000, "the limit docs/config.md and README.md give");
+    // (daemon keys, realtime keys, loops, loop keys) at the limit and just over it; key; reason.
+    let cases: &[(&str, &str, &str, usize, &str, &str)] = &[
+        (
+            "tick_period_ms = 0.01\nstale_ticks = 1000000",
+            "tick_period_ms = 0.01\nstale_ticks = 1000001",
+            "",
+            1,
+            "daemon.stale_ticks",
+            "between 1 and 1000000 ticks",
+        ),
+        (
+            "tick_period_ms = 1000\nstale_ticks = 86400",
+            "tick_period_ms = 1000\nstale_ticks = 86401",
+            "",
+            1,
+            "daemon.stale_ticks",
+            "at most 86400000 ms",
+        ),
+        (
+            "tick_period_ms = 0.01\nstale_ticks = 3",
+            "tick_period_ms = 0.01\nstale_ticks = 4294967295",
+            "",
+            1,
+            "daemon.stale_ticks",
+            "between 1 and 1000000 ticks",
+        ),
+        (
+            "summary_interval_s = 86400",
+            "summary_interval_s = 86400.001",
+            "",
+            1,
+            "daemon.summary_interval_s",
+            "between 0 and 86400 s",
+        ),
+        (
+            "event_log_interval_s = 86400",
+            "event_log_interval_s = 1e300",
+            "",
+            1,
+            "daemon.event_log_interval_s",
+            "between 0 and 86400 s",
+        ),
+        (
+            "phase_offset = 0.95",
+            "phase_offset = 0.951",
+            "",
+            1,
+            "daemon.phase_offset",
+            "between 0.05 and 0.95",
+        ),
+        (
+            "phase_offset = 0.05",
+            "phase_offset = 0.049",
+            "",
+            1,
+            "daemon.phase_offset",
+            "between 0.05 and 0.95",
+        ),
+    ];
+    for (ok, bad, loop_keys, loops, key, reason) in cases {
+        assert_accepted(STICTIOND, &daemon_toml(ok, "", *loops, loop_keys), ok);
+        let text = daemon_toml(bad, "", *loops, loop_keys);
+        assert_refused(STICTIOND, "check-config", &text, key, reason);
+        assert_refused(STICTIOND, "run", &text, key, reason);
+    }
+    assert_accepted(STICTIOND, &daemon_toml("", "cpu = 1023", 1, ""), "cpu");
+    assert_refused(
+        STICTIOND,
+        "run",
+        &daemon_toml("", "cpu = 1024", 1, ""),
+        "realtime.cpu",
+        "between 0 and 1023",
+    );
+    for (ok, bad, key, reason) in [
+        (
+            "sample_time = 86400.0",
+            "sample_time = 86400.5",
+            "loop[0].sample_time",
+            "at most 86400 s",
+        ),
+        (
+            "span_max = 1e6",
+            "span_max = 1.000001e6",
+            "loop[0].span_max",
+            "within ±1000000",
+        ),
+        (
+            "span_min = -1e6",
+            "span_min = -1e300",
+            "loop[0].span_min",
+            "within ±1000000",
+        ),
+        (
+            "auto = { backoff_s = 31536000 }",
+            "auto = { backoff_s = 31536001 }",
+            "loop[0].auto.backoff_s",
+            "between 0 and 31536000 s",
+        ),
+        (
+            "auto = { max_rejections = 1000 }",
+            "auto = { max_rejections = 1001 }",
+            "loop[0].auto.max_rejections",
+            "between 1 and 1000",
+        ),
+        (
+            "auto = { period_tolerance = 10 }",
+            "auto = { period_tolerance = 10.5 }",
+            "loop[0].auto.period_tolerance",
+            "at most 10",
+        ),
+        (
+            "auto = { max_travel_ratio = 1e6 }",
+            "auto = { max_travel_ratio = 2e6 }",
+            "loop[0].auto.max_travel_ratio",
+            "at most 1000000",
+        ),
+    ] {
+        assert_accepted(STICTIOND, &daemon_toml("", "", 1, ok), ok);
+        assert_refused(STICTIOND, "run", &daemon_toml("", "", 1, bad), key, reason);
+    }
+    // The largest configuration, and one loop more.
+    assert_accepted(STICTIOND, &daemon_toml("", "", max, ""), "MAX_LOOPS loops");
+    let text = daemon_toml("", "", max + 1, "");
+    let reason = format!("at most {max} [[loop]] tables per daemon, got {}", max + 1);
+    assert_refused(STICTIOND, "check-config", &text, "loop", &reason);
+    assert_refused(STICTIOND, "run", &text, "loop", &reason);
+}
+
+/// The simulator's numeric settings: at the limit accepted, just over it refused naming the key.
+#[test]
+fn simulator_settings_at_and_just_over_their_limits() {
+    let paper = paper_toml();
+    let hil = |keys: &str| format!("{paper}\n[hil]\n{keys}\n");
+    let cases: Vec<(String, String, &str, &str)> = vec![
+        (
+            edit(&paper, "samples = 1200 ", "samples = 10000000 "),
+            edit(&paper, "samples = 1200 ", "samples = 10000001 "),
+            "run.samples",
+            "between 1 and 10000000",
+        ),
+        (
+            edit(&paper, "dead_time = 10.0\n", "dead_time = 100000.0\n"),
+            edit(&paper, "dead_time = 10.0\n", "dead_time = 100001.0\n"),
+            "process.dead_time",
+            "at most 100000 samples",
+        ),
+        (
+            edit(
+                &edit(&paper, "sample_time = 1.0 ", "sample_time = 86400.0 "),
+                "dead_time = 10.0\n",
+                "dead_time = 0.0\n",
+            ),
+            edit(
+                &edit(&paper, "sample_time = 1.0 ", "sample_time = 86401.0 "),
+                "dead_time = 10.0\n",
+                "dead_time = 0.0\n",
+            ),
+            "run.sample_time",
+            "at most 86400 s",
+        ),
+        (
+            edit(&paper, "s = 5.0\n", "s = 5.0\nspan_max = 1e6\n"),
+            edit(&paper, "s = 5.0\n", "s = 5.0\nspan_max = 1e7\n"),
+            "valve.span_max",
+            "within ±1000000",
+        ),
+        (
+            edit(&paper, "out_max = 100.0\n", "out_max = 1e6\n"),
+            edit(&paper, "out_max = 100.0\n", "out_max = inf\n"),
+            "controller.out_max",
+            "within ±1000000",
+        ),
+        (
+            hil("tick_ms = 3600000"),
+            hil("tick_ms = 3600001"),
+            "hil.tick_ms",
+            "between 1 and 3600000 ms",
+        ),
+        (
+            hil("lockstep_timeout_ms = 3600000"),
+            hil("lockstep_timeout_ms = 18446744073709551"),
+            "hil.lockstep_timeout_ms",
+            "between 1 and 3600000 ms",
+        ),
+        (
+            hil("command_max_age = 10000"),
+            hil("command_max_age = 10001"),
+            "hil.command_max_age",
+            "between 1 and 10000 samples",
+        ),
+    ];
+    for (ok, bad, key, reason) in cases {
+        assert_accepted(PLANTSIM, &ok, key);
+        assert_refused(PLANTSIM, "check-config", &bad, key, reason);
+    }
+}

@@ -132,6 +132,8 @@ fn full_daemon() -> DaemonConfig {
             stale_ticks: 4,
             summary_interval_s: 30.0,
             event_log_interval_s: 5.0,
+            phase_lock: false,
+            phase_offset: 0.25,
         },
         realtime: RealtimeConfig {
             priority: 50,

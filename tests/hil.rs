@@ -98,13 +98,14 @@ fn lockstep_hil_equals_offline_simulation_bit_for_bit() {
 fn free_running_compensation_reduces_pv_amplitude() {
     let _serial = timing_lock();
     let rig = Rig::new("free");
-    // The daemon ticks 5 times per plant sample, so each OP is answered well before the plant's
-    // next sample whatever the phase between the two clocks. At equal periods the answer comes in
-    // time or a sample late depending on that phase (fixed by the start times) and the wake-up
-    // jitter: the fast dither then lost half its effect in 2 of 6 runs (PV 4.8-5.5 against 2.58).
+    // Daemon and plant at the same period, each on its own clock: which OP a tick answers, and
+    // whether the command reaches the plant's next sample, depends on the phase between the two
+    // clocks (set by the start times) and the wake-up jitter unless the tick locks its phase to the
+    // OP batches (daemon.phase_lock). Without the lock the fast dither lost half its effect in some
+    // runs (PV 4.8-5.5 against 2.58).
     let dcfg = rig.daemon_config(
         "d.toml",
-        "tick_period_ms = 2\nstale_ticks = 25\nsummary_interval_s = 0",
+        "tick_period_ms = 10\nstale_ticks = 5\nsummary_interval_s = 0",
         &paper_loops(186),
     );
     let _daemon = rig.start_daemon(&dcfg);
@@ -153,10 +154,56 @@ fn free_running_compensation_reduces_pv_amplitude() {
         sin_fast < 0.6 * none,
         "sinusoid at 8*2pi/T must reduce PV amplitude: {sin_fast} vs {none}"
     );
+    // Every command in time for the plant's next sample gives the lock-step (offline) amplitude;
+    // commands a sample late now and then (the phase-dependent failure) gave 4.8-5.5.
+    let lockstep = offline_pv_amplitude(&rig, 3, 900, 400);
+    eprintln!("offline (lock-step) PV amplitude of 8*2pi/T: {lockstep:.3}");
+    assert!(
+        sin_fast < 1.15 * lockstep,
+        "free-running at equal periods must give the lock-step amplitude of the fast dither: {sin_fast} vs {lockstep}"
+    );
     assert!(
         sin_slow > none,
         "sinusoid at 2pi/T (phase crossover) amplifies: {sin_slow} vs {none}"
     );
+}
+
+/// PV amplitude (rows `from..samples`) of `plantsim simulate` of config/paper.toml with the
+/// compensator of paper case `case`: what lock-step HIL gives bit for bit.
+fn offline_pv_amplitude(rig: &Rig, case: usize, samples: u64, from: usize) -> f64 {
+    let mut doc: toml::Table =
+        toml::from_str(&std::fs::read_to_string(root().join("config/paper.toml")).unwrap())
+            .unwrap();
+    let method = doc["paper"]["case"][case]["compensator"].clone();
+    doc.remove("paper");
+    doc.insert("compensator".into(), method);
+    doc["run"]
+        .as_table_mut()
+        .unwrap()
+        .insert("samples".into(), (samples as i64).into());
+    doc["metrics"]
+        .as_table_mut()
+        .unwrap()
+        .insert("window_end".into(), (samples as i64).into());
+    let cfg = rig.path(&format!("offline{case}.toml"));
+    std::fs::write(&cfg, toml::to_string(&doc).unwrap()).unwrap();
+    let csv = rig.path(&format!("offline{case}.csv"));
+    let out = run(
+        bin("plantsim"),
+        &[
+            "simulate",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--csv",
+            csv.to_str().unwrap(),
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    amplitude(&read_csv(&csv), col::PV, from)
 }
 
 #[test]
@@ -475,6 +522,39 @@ fn sighup_applies_a_valid_config_and_keeps_the_old_one_on_an_invalid_one() {
 }
 
 #[test]
+fn sighup_with_a_setting_over_its_limit_is_refused_and_the_old_config_kept() {
+    let rig = Rig::new("huplim");
+    let dcfg = rig.daemon_config("d.toml", TICK_10MS, &one_loop(KNOCKER));
+    let query = rig.daemon_config("q.toml", TICK_10MS, &one_loop(KNOCKER));
+    let mut daemon = rig.start_daemon(&dcfg);
+    // A fail-safe configured away (about 1.4 years at 10 ms), with another compensator.
+    rig.daemon_config(
+        "d.toml",
+        "tick_period_ms = 10\nstale_ticks = 4294967295",
+        &one_loop(SINUS),
+    );
+    daemon.signal(libc::SIGHUP);
+    let until = Instant::now() + Duration::from_secs(5);
+    while !daemon.stderr().contains("daemon.stale_ticks") && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(
+        daemon.is_running(),
+        "a refused reload must not stop the daemon"
+    );
+    let err = daemon.stderr();
+    assert!(
+        err.contains("rejected")
+            && err.contains("daemon.stale_ticks")
+            && err.contains("between 1 and 1000000 ticks"),
+        "the reload is refused naming the key and the limit:\n{err}"
+    );
+    let s = rig.status(&query).unwrap();
+    assert_eq!(loop0(&s)["method"], "knocker", "the old config stays");
+    assert_eq!(s["engine"]["reloads"], 0);
+}
+
+#[test]
 fn sigterm_publishes_a_final_bypass_command_and_exits_zero() {
     let rig = Rig::new("term");
     let dcfg = rig.daemon_config("d.toml", TICK_10MS, &one_loop(SINUS));
@@ -687,4 +767,74 @@ fn plantsim_demo_runs_the_daemon_beside_it_and_prints_the_comparison() {
         );
     }
     assert!(out_dir.join("report/report.html").is_file(), "{stdout}");
+}
+
+/// A plant that stops makes every loop stale in the same tick: at the largest configuration
+/// (10 000 loops) that is one summary line, not one line per loop, and the daemon still answers
+/// `status` with every loop in it.
+#[test]
+fn many_loops_going_stale_at_once_log_a_bounded_number_of_lines() {
+    let _serial = timing_lock();
+    const LOOPS: usize = stictiond::config::MAX_LOOPS;
+    let rig = Rig::new("many");
+    let loops: String = (1..=LOOPS)
+        .map(|id| format!("[[loop]]\nid = {id}\ncompensator = {KNOCKER}\n"))
+        .collect();
+    // No rate limit, so the loops' staleness at the end is logged as it was at the start.
+    let dcfg = rig.daemon_config(
+        "d.toml",
+        "tick_period_ms = 10\nstale_ticks = 5\nsummary_interval_s = 0\nevent_log_interval_s = 0",
+        &loops,
+    );
+    let daemon = rig.start_daemon(&dcfg);
+    let pcfg = rig.plant_config(
+        "p.toml",
+        "paper.toml",
+        &format!("mode = \"free_running\"\ntick_ms = 10\nloops = {LOOPS}"),
+        &[],
+    );
+    let out = run(
+        bin("plantsim"),
+        &["run", "--config", pcfg.to_str().unwrap(), "--samples", "50"],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = rig.wait_status(
+        &dcfg,
+        Duration::from_secs(10),
+        "every loop stale after the plant stopped",
+        |s| {
+            let l = s["loops"].as_array().unwrap();
+            l.len() == LOOPS
+                && l.iter()
+                    .all(|l| l["quality"] == "stale_input" && l["stale_events"].as_u64() >= Some(1))
+                && l.iter().all(|l| l["last_seq"].as_u64() >= Some(40))
+        },
+    );
+    assert_eq!(s["loops"].as_array().unwrap().len(), LOOPS);
+    std::thread::sleep(Duration::from_millis(300));
+    let err = daemon.stderr();
+    let stale_lines: Vec<&str> = err.lines().filter(|l| l.contains("no new OP")).collect();
+    assert!(
+        !stale_lines.is_empty() && stale_lines.len() <= 2,
+        "{} lines about stale loops (one summary at start and one at the end expected); first: {:?}",
+        stale_lines.len(),
+        stale_lines.first()
+    );
+    let last = stale_lines.last().unwrap();
+    assert!(
+        last.contains(&format!(
+            "stale input on {LOOPS} loops: 1, 2, 3, 4, 5, 6, 7, 8, … (first 8)"
+        )),
+        "{last}"
+    );
+    let lines = err.lines().count();
+    assert!(
+        lines < 50,
+        "{lines} log lines in all:\n{}",
+        &err[..err.len().min(4000)]
+    );
 }

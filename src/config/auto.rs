@@ -141,6 +141,9 @@ pub const AUTO_MIN_WINDOW: u32 = 128;
 /// Largest diagnosis window, samples.
 pub const AUTO_MAX_WINDOW: u32 = 100_000;
 
+/// Longest `backoff_s`, s of process time (a year).
+pub const AUTO_MAX_BACKOFF_S: f64 = 31_536_000.0;
+
 /// Checks `a`, naming keys under `prefix` (e.g. `loop[0].auto`).
 pub fn validate_auto(a: &AutoConfig, prefix: &str) -> Result<(), Invalid> {
     let key = |k: &str| format!("{prefix}.{k}");
@@ -168,9 +171,14 @@ pub fn validate_auto(a: &AutoConfig, prefix: &str) -> Result<(), Invalid> {
         format!("must be between 1 and 1000 assessments, got {}", a.confirm)
     })?;
     check(
-        a.period_tolerance.is_finite() && a.period_tolerance > 0.0,
+        a.period_tolerance.is_finite() && a.period_tolerance > 0.0 && a.period_tolerance <= 10.0,
         &key("period_tolerance"),
-        || format!("must be a fraction > 0, got {}", a.period_tolerance),
+        || {
+            format!(
+                "must be a fraction > 0 and at most 10, got {}",
+                a.period_tolerance
+            )
+        },
     )?;
     check(
         a.settle_periods.is_finite() && (0.0..=100.0).contains(&a.settle_periods),
@@ -203,9 +211,14 @@ pub fn validate_auto(a: &AutoConfig, prefix: &str) -> Result<(), Invalid> {
         },
     )?;
     check(
-        a.max_travel_ratio.is_finite() && a.max_travel_ratio > 0.0,
+        a.max_travel_ratio.is_finite() && a.max_travel_ratio > 0.0 && a.max_travel_ratio <= 1e6,
         &key("max_travel_ratio"),
-        || format!("must be a ratio > 0, got {}", a.max_travel_ratio),
+        || {
+            format!(
+                "must be a ratio > 0 and at most 1000000, got {}",
+                a.max_travel_ratio
+            )
+        },
     )?;
     check(
         a.max_amplitude.is_finite() && a.max_amplitude > 0.0,
@@ -213,13 +226,25 @@ pub fn validate_auto(a: &AutoConfig, prefix: &str) -> Result<(), Invalid> {
         || format!("must be > 0 % of span, got {}", a.max_amplitude),
     )?;
     check(
-        a.backoff_s.is_finite() && a.backoff_s >= 0.0,
+        a.backoff_s.is_finite() && (0.0..=AUTO_MAX_BACKOFF_S).contains(&a.backoff_s),
         &key("backoff_s"),
-        || format!("must be >= 0 s, got {}", a.backoff_s),
+        || {
+            format!(
+                "must be between 0 and {AUTO_MAX_BACKOFF_S} s (a year), got {}",
+                a.backoff_s
+            )
+        },
     )?;
-    check(a.max_rejections >= 1, &key("max_rejections"), || {
-        "must be at least 1 rejected trial".into()
-    })?;
+    check(
+        (1..=1000).contains(&a.max_rejections),
+        &key("max_rejections"),
+        || {
+            format!(
+                "must be between 1 and 1000 rejected trials, got {}",
+                a.max_rejections
+            )
+        },
+    )?;
     Ok(())
 }
 

@@ -1,7 +1,7 @@
 //! Configuration of the daemon (`stictiond run`): tick, fail-safe, real-time, IPC, logging, loops.
 
 use super::{
-    check, finite, positive, validate_auto, validate_method, validate_namespace, validate_prefix,
+    check, positive, validate_auto, validate_method, validate_namespace, validate_prefix,
     validate_root_path, AutoConfig, Invalid, Validate,
 };
 use crate::compensator::Method;
@@ -59,7 +59,31 @@ pub struct DaemonSection {
     /// Minimum interval between two log lines about the same kind of event on one loop, s.
     #[serde(default = "default_log_interval_s")]
     pub event_log_interval_s: f64,
+    /// `trigger = "tick"`: keep each tick `phase_offset` of a period after the OP batch's arrival
+    /// (small, bounded corrections of the next deadline) while OP batches come once per period.
+    #[serde(default = "yes")]
+    pub phase_lock: bool,
+    /// Where the phase lock puts the tick after the OP batch's arrival, fraction of the period.
+    #[serde(default = "default_phase_offset")]
+    pub phase_offset: f64,
 }
+
+/// Most loops one daemon serves: the benchmarked scale (bench/RESULTS.md §3), and one status
+/// answer of all of them fits the control service's response segment.
+pub const MAX_LOOPS: usize = 10_000;
+/// Largest `daemon.stale_ticks`.
+pub const MAX_STALE_TICKS: u32 = 1_000_000;
+/// Longest time without a new OP before a loop is called stale (`stale_ticks × tick_period_ms`), ms.
+pub const MAX_STALE_MS: f64 = 86_400_000.0;
+/// Longest `daemon.summary_interval_s` and `daemon.event_log_interval_s`, s (one day).
+pub const MAX_LOG_INTERVAL_S: f64 = 86_400.0;
+/// Largest CPU number (`realtime.cpu`): the size of the kernel's CPU set (`CPU_SETSIZE`) − 1.
+pub const MAX_CPU: usize = 1023;
+/// Longest `loop.sample_time` (and the simulator's `run.sample_time`), s (one day).
+pub const MAX_SAMPLE_TIME_S: f64 = 86_400.0;
+/// Largest magnitude of a span end (`loop.span_min`, `loop.span_max`, the simulator's valve span
+/// and controller limits), %.
+pub const MAX_SPAN_ABS: f64 = 1e6;
 
 fn default_tick_period_ms() -> f64 {
     1000.0
@@ -73,6 +97,9 @@ fn default_summary_interval_s() -> f64 {
 fn default_log_interval_s() -> f64 {
     10.0
 }
+fn default_phase_offset() -> f64 {
+    0.5
+}
 
 impl Default for DaemonSection {
     fn default() -> Self {
@@ -82,6 +109,8 @@ impl Default for DaemonSection {
             stale_ticks: default_stale_ticks(),
             summary_interval_s: default_summary_interval_s(),
             event_log_interval_s: default_log_interval_s(),
+            phase_lock: true,
+            phase_offset: default_phase_offset(),
         }
     }
 }
@@ -221,19 +250,48 @@ impl Validate for DaemonConfig {
                 )
             },
         )?;
-        check(d.stale_ticks >= 1, "daemon.stale_ticks", || {
-            "must be at least 1 tick".into()
+        check(
+            (1..=MAX_STALE_TICKS).contains(&d.stale_ticks),
+            "daemon.stale_ticks",
+            || {
+                format!(
+                    "must be between 1 and {MAX_STALE_TICKS} ticks, got {}",
+                    d.stale_ticks
+                )
+            },
+        )?;
+        let stale_ms = d.stale_ticks as f64 * d.tick_period_ms;
+        check(stale_ms <= MAX_STALE_MS, "daemon.stale_ticks", || {
+            format!(
+                "stale_ticks × tick_period_ms must be at most {MAX_STALE_MS} ms (24 h: the fail-safe must act), got {} × {} = {stale_ms} ms",
+                d.stale_ticks, d.tick_period_ms
+            )
         })?;
+        for (v, key) in [
+            (d.summary_interval_s, "daemon.summary_interval_s"),
+            (d.event_log_interval_s, "daemon.event_log_interval_s"),
+        ] {
+            check(
+                v.is_finite() && (0.0..=MAX_LOG_INTERVAL_S).contains(&v),
+                key,
+                || format!("must be between 0 and {MAX_LOG_INTERVAL_S} s, got {v}"),
+            )?;
+        }
         check(
-            d.summary_interval_s.is_finite() && d.summary_interval_s >= 0.0,
-            "daemon.summary_interval_s",
-            || format!("must be >= 0 s, got {}", d.summary_interval_s),
+            d.phase_offset.is_finite() && (0.05..=0.95).contains(&d.phase_offset),
+            "daemon.phase_offset",
+            || {
+                format!(
+                    "must be between 0.05 and 0.95 of the tick period, got {}",
+                    d.phase_offset
+                )
+            },
         )?;
-        check(
-            d.event_log_interval_s.is_finite() && d.event_log_interval_s >= 0.0,
-            "daemon.event_log_interval_s",
-            || format!("must be >= 0 s, got {}", d.event_log_interval_s),
-        )?;
+        if let Some(cpu) = self.realtime.cpu {
+            check(cpu <= MAX_CPU, "realtime.cpu", || {
+                format!("must be between 0 and {MAX_CPU}, got {cpu}")
+            })?;
+        }
         check(self.realtime.priority <= 99, "realtime.priority", || {
             format!(
                 "must be 0 (SCHED_OTHER) or 1-99 (SCHED_FIFO), got {}",
@@ -268,6 +326,12 @@ impl Validate for DaemonConfig {
         check(!self.loops.is_empty(), "loop", || {
             "at least one [[loop]] is needed".into()
         })?;
+        check(self.loops.len() <= MAX_LOOPS, "loop", || {
+            format!(
+                "at most {MAX_LOOPS} [[loop]] tables per daemon, got {}",
+                self.loops.len()
+            )
+        })?;
         let mut ids = std::collections::HashSet::new();
         for (i, l) in self.loops.iter().enumerate() {
             let key = |k: &str| format!("loop[{i}].{k}");
@@ -275,8 +339,18 @@ impl Validate for DaemonConfig {
                 format!("duplicate loop id {}", l.id)
             })?;
             positive(l.sample_time, &key("sample_time"))?;
-            finite(l.span_min, &key("span_min"))?;
-            finite(l.span_max, &key("span_max"))?;
+            check(
+                l.sample_time <= MAX_SAMPLE_TIME_S,
+                &key("sample_time"),
+                || {
+                    format!(
+                        "must be at most {MAX_SAMPLE_TIME_S} s, got {}",
+                        l.sample_time
+                    )
+                },
+            )?;
+            span_end(l.span_min, &key("span_min"))?;
+            span_end(l.span_max, &key("span_max"))?;
             check(l.span_min < l.span_max, &key("span_max"), || {
                 format!(
                     "must be greater than span_min ({}), got {}",
@@ -293,6 +367,13 @@ impl Validate for DaemonConfig {
         }
         Ok(())
     }
+}
+
+/// `v` must be a finite span end within ±[`MAX_SPAN_ABS`].
+pub(crate) fn span_end(v: f64, key: &str) -> Result<(), Invalid> {
+    check(v.is_finite() && v.abs() <= MAX_SPAN_ABS, key, || {
+        format!("must be a finite number within ±{MAX_SPAN_ABS}, got {v}")
+    })
 }
 
 /// Auto mode owns the loop's compensator: the loop's own switches must stay at their defaults.

@@ -1,7 +1,9 @@
 //! Configuration of a simulated loop: controller, valve, process, setpoint, disturbances, compensator,
 //! metrics window, and the seed-paper experiment (`[paper]`).
 
-use super::{check, finite, non_negative, positive, Invalid, Validate};
+use super::{
+    check, finite, non_negative, positive, span_end, Invalid, Validate, MAX_SAMPLE_TIME_S,
+};
 use crate::compensator::Method;
 use crate::valve::{ModelKind, Span};
 use serde::{Deserialize, Serialize};
@@ -351,6 +353,16 @@ impl Default for HilConfig {
     }
 }
 
+/// Most samples of one simulation (`run.samples`): `plantsim simulate` and `paper` keep every
+/// sample in memory (about 80 bytes each).
+pub const MAX_SAMPLES: u64 = 10_000_000;
+/// Longest dead time, samples (`process.dead_time / run.sample_time`: the delay line's length).
+pub const MAX_DEAD_TIME_SAMPLES: f64 = 100_000.0;
+/// Longest `hil.tick_ms` and `hil.lockstep_timeout_ms`, ms (one hour).
+pub const MAX_HIL_MS: u64 = 3_600_000;
+/// Largest `hil.command_max_age`, samples.
+pub const MAX_COMMAND_AGE: u64 = 10_000;
+
 /// Checks a compensator method, prefixing its keys with `prefix`.
 pub fn validate_method(m: &Method, prefix: &str) -> Result<(), Invalid> {
     m.validate().map_err(|(k, r)| (format!("{prefix}.{k}"), r))
@@ -416,15 +428,27 @@ pub fn validate_root_path(
 impl Validate for SimConfig {
     fn validate(&self) -> Result<(), Invalid> {
         let r = &self.run;
-        check(r.samples >= 1, "run.samples", || {
-            "must be at least 1".into()
-        })?;
+        check(
+            (1..=MAX_SAMPLES).contains(&r.samples),
+            "run.samples",
+            || format!("must be between 1 and {MAX_SAMPLES}, got {}", r.samples),
+        )?;
         positive(r.sample_time, "run.sample_time")?;
+        check(
+            r.sample_time <= MAX_SAMPLE_TIME_S,
+            "run.sample_time",
+            || {
+                format!(
+                    "must be at most {MAX_SAMPLE_TIME_S} s, got {}",
+                    r.sample_time
+                )
+            },
+        )?;
         let c = &self.controller;
         finite(c.kc, "controller.kc")?;
         non_negative(c.ti, "controller.ti")?;
-        finite(c.out_min, "controller.out_min")?;
-        finite(c.out_max, "controller.out_max")?;
+        span_end(c.out_min, "controller.out_min")?;
+        span_end(c.out_max, "controller.out_max")?;
         check(c.out_min < c.out_max, "controller.out_max", || {
             format!(
                 "must be greater than out_min ({}), got {}",
@@ -445,8 +469,8 @@ impl Validate for SimConfig {
         let v = &self.valve;
         non_negative(v.s, "valve.s")?;
         non_negative(v.j, "valve.j")?;
-        finite(v.span_min, "valve.span_min")?;
-        finite(v.span_max, "valve.span_max")?;
+        span_end(v.span_min, "valve.span_min")?;
+        span_end(v.span_max, "valve.span_max")?;
         check(v.span_min < v.span_max, "valve.span_max", || {
             format!(
                 "must be greater than span_min ({}), got {}",
@@ -460,6 +484,12 @@ impl Validate for SimConfig {
             positive(p.time_constant, "process.time_constant")?;
         }
         let d = p.dead_time / r.sample_time;
+        check(d <= MAX_DEAD_TIME_SAMPLES, "process.dead_time", || {
+            format!(
+                "must be at most {MAX_DEAD_TIME_SAMPLES} samples of run.sample_time = {} s, got {} s = {d} samples",
+                r.sample_time, p.dead_time
+            )
+        })?;
         check(
             (d - d.round()).abs() <= 1e-9 * d.max(1.0),
             "process.dead_time",
@@ -509,16 +539,23 @@ impl Validate for SimConfig {
             }
         }
         let h = &self.hil;
-        check(h.tick_ms >= 1, "hil.tick_ms", || {
-            "must be at least 1 ms".into()
-        })?;
-        check(h.command_max_age >= 1, "hil.command_max_age", || {
-            "must be at least 1 sample".into()
-        })?;
+        for (v, key) in [
+            (h.tick_ms, "hil.tick_ms"),
+            (h.lockstep_timeout_ms, "hil.lockstep_timeout_ms"),
+        ] {
+            check((1..=MAX_HIL_MS).contains(&v), key, || {
+                format!("must be between 1 and {MAX_HIL_MS} ms, got {v}")
+            })?;
+        }
         check(
-            h.lockstep_timeout_ms >= 1,
-            "hil.lockstep_timeout_ms",
-            || "must be at least 1 ms".into(),
+            (1..=MAX_COMMAND_AGE).contains(&h.command_max_age),
+            "hil.command_max_age",
+            || {
+                format!(
+                    "must be between 1 and {MAX_COMMAND_AGE} samples, got {}",
+                    h.command_max_age
+                )
+            },
         )?;
         validate_namespace(&h.namespace, "hil.namespace")?;
         if let Some(p) = &h.prefix {

@@ -28,7 +28,8 @@ pub enum EventKind {
 }
 
 impl EventKind {
-    const COUNT: usize = 5;
+    /// Number of kinds.
+    pub const COUNT: usize = 5;
     fn index(self) -> usize {
         self as usize
     }

@@ -165,6 +165,8 @@ pub struct TickCounters {
     pub bad_version_batches: u64,
     /// iceoryx2 errors (receive/publish) in the tick.
     pub ipc_errors: u64,
+    /// Ticks whose next deadline the phase lock moved (`daemon.phase_lock`).
+    pub phase_corrections: u64,
 }
 
 /// Everything the tick thread shares. The histograms hold every value since start; the tick

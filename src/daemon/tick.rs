@@ -1,6 +1,6 @@
 //! The tick thread: read → update → write once per period, at absolute deadlines.
 
-use super::engine::{ControlMsg, Engine, EventKind};
+use super::engine::{ControlMsg, Engine, EventKind, LoopEvent};
 use super::rt::{self, now_ns, RtOutcome};
 use super::status::{Shared, TickCounters, TickTimings};
 use crate::config::{DaemonConfig, Trigger};
@@ -46,6 +46,9 @@ const SNAPSHOT_INTERVAL_NS: u64 = 100_000_000;
 const STATUS_CHUNK_MIN: usize = 256;
 /// Longest single sleep, so a shutdown request is seen promptly even with a long tick period.
 const MAX_SLEEP_NS: u64 = 50_000_000;
+/// Up to this many events of one kind in one tick get a log line each; more get one summary line
+/// naming this many of their loops (a plant that stops makes every loop stale in the same tick).
+pub const EVENT_LINES_MAX: usize = 8;
 
 struct Ports {
     _node: iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
@@ -176,6 +179,7 @@ pub fn run(setup: TickSetup) {
     let mut next = now_ns() + t.period_ns;
     // Event mode waits on notifications; tick mode sleeps to the deadline.
     let event_mode = cfg.daemon.trigger == Trigger::Event;
+    let mut phase = PhaseLock::new(&cfg);
     #[cfg(feature = "test-hooks")]
     let panic_after_ticks: Option<u64> = std::env::var(super::PANIC_AFTER_TICKS_ENV)
         .ok()
@@ -224,6 +228,7 @@ pub fn run(setup: TickSetup) {
                     let grow = new_cfg.loops.len() > engine.len();
                     engine.reload(&new_cfg);
                     t.period_ns = period_ns(&new_cfg);
+                    phase.configure(&new_cfg);
                     if grow {
                         match open_ports(&channel, new_cfg.loops.len()) {
                             Ok(p) => ports = p,
@@ -247,7 +252,10 @@ pub fn run(setup: TickSetup) {
         }
 
         // ---- read ----
-        match ipc::drain(&ports.op_sub, |_, i, s| engine.ingest(i, s)) {
+        match ipc::drain(&ports.op_sub, |h, i, s| {
+            phase.batch(h.sent_ns);
+            engine.ingest(i, s)
+        }) {
             Ok(st) => {
                 t.counters.batches += st.batches;
                 t.counters.bad_version_batches += st.bad_version;
@@ -276,39 +284,7 @@ pub fn run(setup: TickSetup) {
         if let Some(op_ns) = engine.oldest_good_op_ns().filter(|&ts| ts <= done) {
             t.values.op_to_cmd.record((done - op_ns).max(1));
         }
-        for ev in engine.events() {
-            match ev.kind {
-                EventKind::Stale => warn!(
-                    loop_id = ev.loop_id,
-                    seq = ev.seq,
-                    quality = "stale_input",
-                    "no new OP: passing OP through"
-                ),
-                EventKind::Recovered => info!(
-                    loop_id = ev.loop_id,
-                    seq = ev.seq,
-                    quality = "good",
-                    "fresh OP again: compensating"
-                ),
-                EventKind::BadInput => warn!(
-                    loop_id = ev.loop_id,
-                    seq = ev.seq,
-                    op = ev.op,
-                    quality = "bad_input",
-                    "OP is NaN/Inf or out of range: passing through"
-                ),
-                EventKind::SeqBackwards => warn!(
-                    loop_id = ev.loop_id,
-                    seq = ev.seq,
-                    "OP seq went backwards (publisher restart?)"
-                ),
-                EventKind::SeqGap => info!(
-                    loop_id = ev.loop_id,
-                    seq = ev.seq,
-                    "OP samples missed (seq gap)"
-                ),
-            }
-        }
+        log_events(engine.events());
         for ev in engine.auto_events() {
             super::auto::log_event(ev);
         }
@@ -361,7 +337,12 @@ pub fn run(setup: TickSetup) {
                 next + t.period_ns
             };
         } else {
-            next += t.period_ns;
+            // Phase lock: a bounded nudge toward `phase_offset` after the newest OP batch.
+            let correction = phase.correction(next);
+            if correction != 0 {
+                t.counters.phase_corrections += 1;
+            }
+            next = next.saturating_add_signed(correction) + t.period_ns;
             let end = now_ns();
             if end > next {
                 let missed = (end - next) / t.period_ns + 1;
@@ -389,6 +370,206 @@ pub fn run(setup: TickSetup) {
     // `term` is set: wake the control thread so it stops now, not after up to a second.
     if let Some(n) = &ports.ctl_wake {
         let _ = n.notify();
+    }
+}
+
+/// Phase lock of the fixed tick (`trigger = "tick"`) to the arrival of OP batches.
+///
+/// With the daemon and the plant at the same period on two clocks, a tick that falls just before
+/// or just after the plant's OP batch answers that OP in time or a period late depending on
+/// wake-up jitter. While OP batches come about once per tick period (their send times, from the
+/// batch header on the same CLOCK_MONOTONIC, 3/4 to 5/4 of a period apart), each tick that received
+/// a new batch moves the next deadline by a quarter of its phase error (the tick's deadline minus
+/// the newest batch's send time, against `phase_offset` of a period), at most
+/// [`PHASE_STEP_MAX`] of a period per tick: the tick settles `phase_offset` after the OP batch,
+/// farthest from both edges by default. Without such batches (no plant, another rate, a send time
+/// not from this clock) the deadlines are not moved. Plain arithmetic: nothing allocates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PhaseLock {
+    enabled: bool,
+    period_ns: u64,
+    offset_ns: u64,
+    /// Send time of the newest OP batch seen.
+    newest_sent_ns: u64,
+    /// Send-time distance between the newest batch and the one before it.
+    interval_ns: u64,
+    /// A new batch came since the last correction.
+    fresh: bool,
+}
+
+/// Largest deadline correction of one tick, fraction of the period.
+pub const PHASE_STEP_MAX: f64 = 0.02;
+
+impl PhaseLock {
+    /// For `cfg`'s tick period and phase settings (off unless `trigger = "tick"` and `phase_lock`).
+    pub fn new(cfg: &DaemonConfig) -> PhaseLock {
+        let mut p = PhaseLock {
+            enabled: false,
+            period_ns: 1,
+            offset_ns: 0,
+            newest_sent_ns: 0,
+            interval_ns: 0,
+            fresh: false,
+        };
+        p.configure(cfg);
+        p
+    }
+
+    /// Takes a reloaded configuration's settings; keeps what it saw of the OP batches.
+    pub fn configure(&mut self, cfg: &DaemonConfig) {
+        let d = &cfg.daemon;
+        self.enabled = d.phase_lock && d.trigger == Trigger::Tick;
+        self.period_ns = period_ns(cfg);
+        self.offset_ns = (self.period_ns as f64 * d.phase_offset) as u64;
+    }
+
+    /// Notes the send time of a received OP batch (called for each of its samples).
+    #[inline]
+    pub fn batch(&mut self, sent_ns: u64) {
+        if sent_ns != self.newest_sent_ns {
+            if self.newest_sent_ns != 0 {
+                self.interval_ns = sent_ns.abs_diff(self.newest_sent_ns);
+            }
+            self.newest_sent_ns = sent_ns;
+            self.fresh = true;
+        }
+    }
+
+    /// The correction of the deadline after `deadline` (the one just served), ns: negative moves
+    /// it earlier. 0 unless a new batch came since the last call and batches come once a period.
+    pub fn correction(&mut self, deadline: u64) -> i64 {
+        if !std::mem::take(&mut self.fresh) || !self.enabled {
+            return 0;
+        }
+        let (period, sent) = (self.period_ns, self.newest_sent_ns);
+        // Batches at another rate, or a send time that is not from this clock (or old): no lock.
+        if self.interval_ns < period - period / 4
+            || self.interval_ns > period + period / 4
+            || sent > deadline.saturating_add(period)
+            || deadline.saturating_sub(sent) > 2 * period
+        {
+            return 0;
+        }
+        // Within [-period, 2 period] (checked above), and the period is at most an hour.
+        let since = (deadline as i128 - sent as i128) as i64;
+        let p = period as i64;
+        let mut error = since.rem_euclid(p) - self.offset_ns as i64;
+        if error >= p / 2 {
+            error -= p;
+        } else if error < -(p / 2) {
+            error += p;
+        }
+        let max = ((p as f64 * PHASE_STEP_MAX) as i64).max(1);
+        (-error / 4).clamp(-max, max)
+    }
+}
+
+/// Logs the engine's events of one tick: one line per event, except for a kind with more than
+/// [`EVENT_LINES_MAX`] events, which gets one line with their number and the first loop ids.
+fn log_events(events: &[LoopEvent]) {
+    let mut per_kind = [0usize; EventKind::COUNT];
+    for ev in events {
+        per_kind[ev.kind as usize] += 1;
+    }
+    for ev in events {
+        if per_kind[ev.kind as usize] <= EVENT_LINES_MAX {
+            log_event(ev);
+        }
+    }
+    for (i, &n) in per_kind.iter().enumerate() {
+        if n > EVENT_LINES_MAX {
+            if let Some(first) = events.iter().find(|e| e.kind as usize == i) {
+                let ids = FirstIds {
+                    events,
+                    kind: first.kind,
+                    total: n,
+                };
+                log_summary(first.kind, n, &ids);
+            }
+        }
+    }
+}
+
+/// The first [`EVENT_LINES_MAX`] loop ids of the events of one kind, for a summary line:
+/// `1, 2, 3, 4, 5, 6, 7, 8, … (first 8)`.
+struct FirstIds<'a> {
+    events: &'a [LoopEvent],
+    kind: EventKind,
+    total: usize,
+}
+
+impl std::fmt::Display for FirstIds<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let ids = self.events.iter().filter(|e| e.kind == self.kind);
+        for (i, ev) in ids.take(EVENT_LINES_MAX).enumerate() {
+            if i > 0 {
+                f.write_str(", ")?;
+            }
+            write!(f, "{}", ev.loop_id)?;
+        }
+        if self.total > EVENT_LINES_MAX {
+            write!(f, ", … (first {EVENT_LINES_MAX})")?;
+        }
+        Ok(())
+    }
+}
+
+fn log_summary(kind: EventKind, n: usize, ids: &FirstIds<'_>) {
+    match kind {
+        EventKind::Stale => warn!(
+            loops = n,
+            quality = "stale_input",
+            "stale input on {n} loops: {ids}: no new OP: passing OP through"
+        ),
+        EventKind::Recovered => info!(
+            loops = n,
+            quality = "good",
+            "fresh OP again on {n} loops: {ids}: compensating"
+        ),
+        EventKind::BadInput => warn!(
+            loops = n,
+            quality = "bad_input",
+            "bad input on {n} loops: {ids}: OP is NaN/Inf or out of range: passing through"
+        ),
+        EventKind::SeqBackwards => warn!(
+            loops = n,
+            "OP seq went backwards on {n} loops: {ids} (publisher restart?)"
+        ),
+        EventKind::SeqGap => info!(loops = n, "OP samples missed (seq gap) on {n} loops: {ids}"),
+    }
+}
+
+fn log_event(ev: &LoopEvent) {
+    match ev.kind {
+        EventKind::Stale => warn!(
+            loop_id = ev.loop_id,
+            seq = ev.seq,
+            quality = "stale_input",
+            "no new OP: passing OP through"
+        ),
+        EventKind::Recovered => info!(
+            loop_id = ev.loop_id,
+            seq = ev.seq,
+            quality = "good",
+            "fresh OP again: compensating"
+        ),
+        EventKind::BadInput => warn!(
+            loop_id = ev.loop_id,
+            seq = ev.seq,
+            op = ev.op,
+            quality = "bad_input",
+            "OP is NaN/Inf or out of range: passing through"
+        ),
+        EventKind::SeqBackwards => warn!(
+            loop_id = ev.loop_id,
+            seq = ev.seq,
+            "OP seq went backwards (publisher restart?)"
+        ),
+        EventKind::SeqGap => info!(
+            loop_id = ev.loop_id,
+            seq = ev.seq,
+            "OP samples missed (seq gap)"
+        ),
     }
 }
 
@@ -486,6 +667,131 @@ mod tests {
         assert_eq!(status_chunk(10_000, 10 * ms), 1000);
         assert_eq!(status_chunk(10_000, ms), STATUS_CHUNK_MIN);
         assert_eq!(status_chunk(1000, 10 * ms), STATUS_CHUNK_MIN);
+    }
+
+    fn tick_cfg(extra: &str) -> DaemonConfig {
+        crate::config::parse(
+            &format!("[daemon]\ntick_period_ms = 10\n{extra}\n[[loop]]\nid = 1\n"),
+            "t",
+        )
+        .unwrap()
+    }
+
+    /// Simulates `ticks` ticks of a daemon at `period` beside a plant sending a batch every
+    /// `plant_period` from `plant_phase`, with wake-up `jitter(k)`; returns each tick's deadline
+    /// minus the newest batch's send time (the phase), and the corrections.
+    fn simulate(
+        lock: &mut PhaseLock,
+        period: u64,
+        plant_period: u64,
+        plant_phase: u64,
+        ticks: u64,
+    ) -> (Vec<i64>, Vec<i64>) {
+        let mut next = 1_000_000_000u64;
+        let mut sent = plant_phase + 1_000_000_000 - plant_period;
+        let (mut phases, mut corrections) = (Vec::new(), Vec::new());
+        for _ in 0..ticks {
+            // Batches sent up to the deadline arrive.
+            while sent + plant_period <= next {
+                sent += plant_period;
+                lock.batch(sent);
+            }
+            phases.push(next as i64 - sent as i64);
+            let c = lock.correction(next);
+            corrections.push(c);
+            next = next.saturating_add_signed(c) + period;
+        }
+        (phases, corrections)
+    }
+
+    #[test]
+    fn the_phase_lock_settles_half_a_period_after_the_op_batch_from_any_phase() {
+        let ms = 1_000_000u64;
+        for start in [0, 1, ms, 4 * ms, 5 * ms, 6 * ms, 9 * ms, 10 * ms - 1] {
+            let mut lock = PhaseLock::new(&tick_cfg(""));
+            let (phases, corrections) = simulate(&mut lock, 10 * ms, 10 * ms, start, 100);
+            // Every correction within 2 % of the period.
+            assert!(
+                corrections.iter().all(|c| c.abs() <= (0.02 * 10e6) as i64),
+                "start {start}: {corrections:?}"
+            );
+            // Within 40 ticks the tick is within 0.1 ms of 5 ms after the batch, and stays there.
+            for (k, p) in phases.iter().enumerate().skip(40) {
+                assert!(
+                    (p - 5 * ms as i64).abs() < 100_000,
+                    "start {start}, tick {k}: {p}"
+                );
+            }
+        }
+        // Another offset.
+        let mut lock = PhaseLock::new(&tick_cfg("phase_offset = 0.2"));
+        let (phases, _) = simulate(&mut lock, 10 * ms, 10 * ms, 7 * ms, 100);
+        assert!(
+            (phases[99] - 2 * ms as i64).abs() < 100_000,
+            "{}",
+            phases[99]
+        );
+    }
+
+    #[test]
+    fn the_phase_lock_leaves_the_deadlines_alone_without_batches_once_a_period() {
+        let ms = 1_000_000u64;
+        // Off by configuration, or in event mode.
+        for extra in ["phase_lock = false", "trigger = \"event\""] {
+            let mut lock = PhaseLock::new(&tick_cfg(extra));
+            let (_, c) = simulate(&mut lock, 10 * ms, 10 * ms, 3 * ms, 50);
+            assert!(c.iter().all(|&c| c == 0), "{extra}");
+        }
+        // A plant at another period (5 ms, 20 ms, 50 ms): no lock.
+        for plant in [5 * ms, 20 * ms, 50 * ms] {
+            let mut lock = PhaseLock::new(&tick_cfg(""));
+            let (_, c) = simulate(&mut lock, 10 * ms, plant, 3 * ms, 50);
+            assert!(c.iter().all(|&c| c == 0), "plant period {plant}");
+        }
+        // No batch: nothing to lock to.
+        let mut lock = PhaseLock::new(&tick_cfg(""));
+        assert_eq!(lock.correction(5 * ms), 0);
+        // Send times not from this clock (far in the future or the past): no correction.
+        for sent in [u64::MAX / 2, 1] {
+            let mut lock = PhaseLock::new(&tick_cfg(""));
+            lock.batch(sent);
+            lock.batch(sent + 10 * ms);
+            assert_eq!(lock.correction(1_000 * ms), 0, "sent {sent}");
+        }
+        // A batch is used once: a tick without a new one is not corrected again.
+        let mut lock = PhaseLock::new(&tick_cfg(""));
+        lock.batch(1_000 * ms);
+        lock.batch(1_010 * ms);
+        assert_ne!(lock.correction(1_011 * ms), 0);
+        assert_eq!(lock.correction(1_021 * ms), 0);
+    }
+
+    fn events(kind: EventKind, ids: std::ops::Range<u32>) -> Vec<LoopEvent> {
+        ids.map(|loop_id| LoopEvent {
+            loop_id,
+            kind,
+            seq: 1,
+            op: 50.0,
+        })
+        .collect()
+    }
+
+    #[test]
+    fn a_summary_names_the_first_loops_and_how_many_there_were() {
+        let mut evs = events(EventKind::Stale, 1..9877);
+        evs.extend(events(EventKind::Recovered, 20_000..20_003));
+        let ids = FirstIds {
+            events: &evs,
+            kind: EventKind::Stale,
+            total: 9876,
+        };
+        assert_eq!(ids.to_string(), "1, 2, 3, 4, 5, 6, 7, 8, … (first 8)");
+        let ids = FirstIds {
+            events: &evs,
+            kind: EventKind::Recovered,
+            total: 3,
+        };
+        assert_eq!(ids.to_string(), "20000, 20001, 20002");
     }
 
     #[test]
