@@ -177,6 +177,10 @@ pub struct Channel {
     pub namespace: String,
     /// iceoryx2 configuration (prefix, root path).
     pub config: Config,
+    /// Used by an operator tool (`status`, `ctl`), not by the daemon or its plant side: it never
+    /// creates iceoryx2's global segment (no daemon ran there if it is missing), never changes its
+    /// mode, and as root accepts the segment of the daemon's user (see [`crate::guard`]).
+    pub tool: bool,
 }
 
 /// iceoryx2 error, as text (its error types differ per call).
@@ -207,8 +211,9 @@ const MAX_PORTS: usize = 8;
 /// so the daemon's control thread can sleep until one comes.
 pub const CTL_READY: &str = "ctl/ready";
 
-/// Largest number of control clients (`stictiond status`/`ctl` processes) at once.
-const MAX_CONTROL_CLIENTS: usize = 4;
+/// Largest number of control clients (`stictiond status`/`ctl` processes) at once; more wait for
+/// a free one (see `daemon::control::request`).
+pub const MAX_CONTROL_CLIENTS: usize = 4;
 
 /// How many connections to peers that went away a port keeps while they still hold unread data
 /// (iceoryx2's default is 128). Each slot is a few KiB of heap in every port, initialised when the
@@ -259,7 +264,80 @@ impl Channel {
         Ok(Channel {
             namespace: namespace.to_string(),
             config,
+            tool: false,
         })
+    }
+
+    /// The iceoryx2 resource prefix in effect.
+    pub fn prefix(&self) -> String {
+        self.config.global.prefix.to_string()
+    }
+
+    /// iceoryx2's root path in effect.
+    pub fn root_dir(&self) -> std::path::PathBuf {
+        std::path::PathBuf::from(self.config.global.root_path().to_string())
+    }
+
+    /// The daemon's instance lock file of this channel ([`crate::guard::InstanceLock`]).
+    pub fn lock_path(&self) -> std::path::PathBuf {
+        self.root_dir()
+            .join(crate::guard::lock_file_name(&self.prefix(), &self.namespace))
+    }
+
+    /// Takes the one-daemon-per-namespace lock, or says which process holds it.
+    pub fn lock_instance(&self) -> Result<crate::guard::InstanceLock, IpcError> {
+        let root = self.root_dir();
+        std::fs::create_dir_all(&root)
+            .map_err(|e| IpcError(format!("root path {}: {e}", root.display())))?;
+        crate::guard::InstanceLock::acquire(&self.lock_path(), &self.namespace)
+            .map_err(|e| IpcError(e.0))
+    }
+
+    /// For a tool: whether this user may use the daemon's files ([`crate::guard::check_access`]),
+    /// and whether a daemon ever ran under this prefix (its global segment exists).
+    pub fn check_access(&self) -> Result<(), IpcError> {
+        crate::guard::check_access(&self.root_dir(), &self.lock_path())
+            .map_err(|e| IpcError(e.0))?;
+        let seg = crate::guard::global_segment_path(&self.prefix());
+        if self.tool && std::fs::symlink_metadata(&seg).is_err() {
+            return Err(IpcError(format!(
+                "no daemon is running in namespace {:?}: no iceoryx2 program ever ran under prefix {:?} ({} is missing)",
+                self.namespace,
+                self.prefix(),
+                seg.display()
+            )));
+        }
+        Ok(())
+    }
+
+    /// One line about iceoryx2's global segment of this prefix (owner, mode, size), for errors.
+    pub fn diagnose(&self) -> String {
+        use std::os::unix::fs::MetadataExt;
+        let seg = crate::guard::global_segment_path(&self.prefix());
+        match std::fs::symlink_metadata(&seg) {
+            Ok(m) => format!(
+                "{} belongs to {}, mode {:o}, {} bytes",
+                seg.display(),
+                crate::guard::user(m.uid()),
+                m.mode() & 0o7777,
+                m.len()
+            ),
+            Err(e) => format!("{}: {e}", seg.display()),
+        }
+    }
+
+    /// Whether any iceoryx2 node of this channel's prefix and root path is alive.
+    fn any_alive_node(&self) -> bool {
+        let mut alive = false;
+        let _ = Node::<ipc::Service>::list(&self.config, |state| {
+            if matches!(state, NodeState::Alive(_)) {
+                alive = true;
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+        alive
     }
 
     fn name(&self, suffix: &str) -> Result<ServiceName, IpcError> {
@@ -269,14 +347,33 @@ impl Channel {
 
     /// Creates a node with iceoryx2's signal handling disabled (signals are ours), after removing
     /// what dead nodes (e.g. a SIGKILLed peer) left behind.
+    ///
+    /// Before that, iceoryx2's global segment is checked ([`crate::guard::check_global_segment`]):
+    /// a corrupt one of ours is removed, one another user can misuse is an error naming the file
+    /// and its owner. After it, the daemon's side makes the segment of its own prefix private.
     pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, IpcError> {
         let node_name = NodeName::new(name).map_err(|e| err("node name", e))?;
+        let prefix = self.prefix();
+        let strict = !(self.tool && crate::guard::euid() == 0);
+        match crate::guard::check_global_segment(&prefix, strict, || self.any_alive_node()) {
+            Ok(crate::guard::SegmentState::Foreign(why)) if !self.tool => {
+                tracing::warn!("{why}")
+            }
+            Ok(crate::guard::SegmentState::Removed(why)) => tracing::warn!("{why}"),
+            Ok(_) => {}
+            Err(e) => return Err(IpcError(e.0)),
+        }
         let node = NodeBuilder::new()
             .name(&node_name)
             .config(&self.config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| err("create node", e))?;
+        if !self.tool {
+            if let Err(e) = crate::guard::make_global_segment_private(&prefix) {
+                tracing::warn!("{e}");
+            }
+        }
         node.try_cleanup_dead_nodes();
         Ok(node)
     }

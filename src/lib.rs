@@ -18,6 +18,7 @@ pub mod daemon;
 pub mod demo;
 pub mod diagnosis;
 pub mod gateway;
+pub mod guard;
 pub mod ipc;
 pub mod loop_core;
 pub mod paper;

@@ -251,63 +251,6 @@ fn notify_ready_after_first_tick_watchdog_from_the_tick_thread_reload_and_stop()
     assert_eq!(daemon.wait_exit(Duration::from_secs(5)), Some(0));
 }
 
-/// Runs `args` as user `nobody` with RLIMIT_RTPRIO and RLIMIT_MEMLOCK at 0 (no real-time rights),
-/// or says why it cannot.
-fn as_nobody(args: &[&str], stderr: Option<&Path>) -> Result<Command, String> {
-    // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } != 0 {
-        return Err("not running as root, cannot switch to user nobody".into());
-    }
-    let setpriv = ["/usr/bin/setpriv", "/bin/setpriv"]
-        .into_iter()
-        .find(|p| Path::new(p).exists())
-        .ok_or("setpriv (util-linux) is not installed")?;
-    let mut c = Command::new(setpriv);
-    c.args([
-        "--reuid=nobody",
-        "--regid=nogroup",
-        "--clear-groups",
-        "--inh-caps=-all",
-        "--",
-    ])
-    .args(args)
-    .stdin(Stdio::null())
-    .env_remove("RUST_LOG")
-    .env_remove("NOTIFY_SOCKET")
-    .env_remove("WATCHDOG_USEC");
-    match stderr {
-        Some(p) => c.stderr(std::fs::File::create(p).unwrap()),
-        None => c.stderr(Stdio::piped()),
-    };
-    // SAFETY: setrlimit is async-signal-safe; nothing else runs between fork and exec.
-    unsafe {
-        use std::os::unix::process::CommandExt;
-        c.pre_exec(|| {
-            let zero = libc::rlimit {
-                rlim_cur: 0,
-                rlim_max: 0,
-            };
-            for r in [libc::RLIMIT_RTPRIO, libc::RLIMIT_MEMLOCK] {
-                if libc::setrlimit(r, &zero) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-            }
-            Ok(())
-        });
-    }
-    Ok(c)
-}
-
-/// Is `path` and every directory above it readable and searchable by others?
-fn world_reachable(path: &Path) -> bool {
-    use std::os::unix::fs::PermissionsExt;
-    path.ancestors().all(|p| {
-        std::fs::metadata(p)
-            .map(|m| m.permissions().mode() & 0o005 == 0o005)
-            .unwrap_or(false)
-    })
-}
-
 #[test]
 fn unprivileged_daemon_warns_once_per_refused_realtime_setting_and_runs_on() {
     let binary = Path::new(bin("stictiond"));

@@ -35,9 +35,9 @@ struct Target {
     /// iceoryx2 root path (default: from --config, else iceoryx2's, /tmp/iceoryx2/).
     #[arg(long, value_name = "DIR")]
     root_path: Option<PathBuf>,
-    /// How long to wait for the daemon's answer, s.
-    #[arg(long, default_value_t = 3.0)]
-    timeout: f64,
+    /// How long to wait for the daemon's answer, s (0.1 to 600).
+    #[arg(long, default_value = "3", value_parser = parse_timeout)]
+    timeout: Duration,
 }
 
 #[derive(Subcommand)]
@@ -210,13 +210,26 @@ fn channel(target: &Target) -> Result<Channel, Failure> {
     if let Some(p) = &target.prefix {
         prefix = Some(p.clone());
     }
-    Channel::with_root(&ns, prefix.as_deref(), root.as_deref()).map_err(fail)
+    let mut ch = Channel::with_root(&ns, prefix.as_deref(), root.as_deref()).map_err(fail)?;
+    ch.tool = true;
+    Ok(ch)
+}
+
+/// `--timeout`: a finite number of seconds from 0.1 to 600 (a usage error otherwise, exit 2).
+fn parse_timeout(text: &str) -> Result<Duration, String> {
+    let s: f64 = text
+        .trim()
+        .parse()
+        .map_err(|_| format!("must be a number of seconds, got {text:?}"))?;
+    if !(s.is_finite() && (0.1..=600.0).contains(&s)) {
+        return Err(format!("must be from 0.1 to 600 s, got {text}"));
+    }
+    Ok(Duration::from_secs_f64(s))
 }
 
 fn ask(target: &Target, kind: u8, body: &str) -> Result<String, Failure> {
     let ch = channel(target)?;
-    let timeout = Duration::from_secs_f64(target.timeout.clamp(0.1, 600.0));
-    control::request(&ch, kind, body, timeout).map_err(fail)
+    control::request_bounded(&ch, kind, body, target.timeout).map_err(fail)
 }
 
 fn status(target: &Target, json: bool) -> Result<(), Failure> {

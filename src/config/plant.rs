@@ -388,7 +388,8 @@ pub fn root_path_max(prefix: Option<&str>) -> usize {
 }
 
 /// Checks an iceoryx2 root path: absolute, UTF-8, short enough for the event sockets under it
-/// ([`root_path_max`]), and free of the characters iceoryx2 rejects in paths.
+/// ([`root_path_max`]), free of the characters iceoryx2 rejects in paths, and a directory, or
+/// creatable as one, on this machine (the one check that looks at the file system).
 pub fn validate_root_path(
     p: &std::path::Path,
     prefix: Option<&str>,
@@ -410,7 +411,23 @@ pub fn validate_root_path(
                 p.display().to_string()
             )
         },
-    )
+    )?;
+    // It is created if missing: whatever of it exists must be a directory, and so must the
+    // nearest existing ancestor (a file there would fail only at start, with exit 1).
+    if let Some(existing) = p.ancestors().find(|a| std::fs::symlink_metadata(a).is_ok()) {
+        let is_dir = std::fs::metadata(existing).is_ok_and(|m| m.is_dir());
+        check(is_dir, key, || {
+            if existing == p {
+                format!("{} exists and is not a directory", p.display())
+            } else {
+                format!(
+                    "cannot be created: {} is not a directory",
+                    existing.display()
+                )
+            }
+        })?;
+    }
+    Ok(())
 }
 
 impl Validate for SimConfig {

@@ -42,7 +42,7 @@ pub struct ControlReply {
 /// Static facts for the status report.
 #[derive(Debug, Clone)]
 pub struct StaticInfo {
-    /// Tick period, ms.
+    /// Tick period at start, ms (the report shows the one in effect, [`Shared::tick_period_ms`]).
     pub tick_period_ms: f64,
     /// Trigger.
     pub trigger: Trigger,
@@ -59,7 +59,11 @@ pub fn status_report(shared: &Mutex<Shared>, info: &StaticInfo) -> StatusReport 
     StatusReport {
         pid: std::process::id(),
         version: env!("CARGO_PKG_VERSION"),
-        tick_period_ms: info.tick_period_ms,
+        tick_period_ms: if s.tick_period_ms > 0.0 {
+            s.tick_period_ms
+        } else {
+            info.tick_period_ms
+        },
         trigger: info.trigger,
         uptime_s: info.started.elapsed().as_secs_f64(),
         snapshot_age_s: if s.updated_ns == 0 {
@@ -240,11 +244,86 @@ fn answer(
     }
 }
 
-/// Client side: sends one request and waits up to `timeout` for the JSON answer.
+/// Client side: [`request`] on a helper thread, so the answer or an error comes within `timeout`
+/// (plus 0.5 s) whatever iceoryx2 does: opening a shared-memory segment that another user
+/// truncated can spin in iceoryx2 without a time limit. Before touching iceoryx2 it checks that
+/// this user may use the daemon's resources ([`crate::ipc::Channel::check_access`]).
+pub fn request_bounded(
+    channel: &Channel,
+    kind: u8,
+    body: &str,
+    timeout: Duration,
+) -> Result<String, String> {
+    channel.check_access().map_err(|e| e.to_string())?;
+    let (tx, rx) = std::sync::mpsc::sync_channel(1);
+    let (ch, body) = (channel.clone(), body.to_string());
+    std::thread::Builder::new()
+        .name("request".into())
+        .spawn(move || {
+            let _ = tx.send(request(&ch, kind, &body, timeout));
+        })
+        .map_err(|e| format!("spawn request thread: {e}"))?;
+    match rx.recv_timeout(timeout + Duration::from_millis(500)) {
+        Ok(r) => r,
+        // The thread is still inside iceoryx2; it ends with the process.
+        Err(_) => Err(format!(
+            "no answer within {:.1} s: iceoryx2 did not finish opening its resources (prefix {:?}); {}",
+            timeout.as_secs_f64(),
+            channel.prefix(),
+            channel.diagnose()
+        )),
+    }
+}
+
+/// How long a client waits before trying again for a free control slot (every one of
+/// [`crate::ipc::MAX_CONTROL_CLIENTS`] is taken by other `status`/`ctl` processes).
+const SLOT_RETRY: Duration = Duration::from_millis(20);
+
+/// Whether an iceoryx2 error means "all slots taken right now" (clients, nodes, notifiers).
+fn is_busy(e: &str) -> bool {
+    e.contains("ExceedsMax")
+}
+
+/// Client side: sends one request and waits up to `timeout` for the JSON answer. While every
+/// control slot is taken (other `status`/`ctl` processes), it waits for one until the deadline,
+/// then says the daemon is busy.
 pub fn request(
     channel: &Channel,
     kind: u8,
     body: &str,
+    timeout: Duration,
+) -> Result<String, String> {
+    let req = ControlRequest::new(kind, body).ok_or("request body too long")?;
+    let deadline = Instant::now() + timeout;
+    let mut tries = 0u32;
+    loop {
+        match request_once(channel, req, deadline, timeout) {
+            Err(e) if is_busy(&e) => {
+                tries += 1;
+                if Instant::now() + SLOT_RETRY >= deadline {
+                    return Err(format!(
+                        "the daemon in namespace {:?} is busy: all {} control slots were taken by other status/ctl calls for {:.1} s ({tries} tries); try again",
+                        channel.namespace,
+                        crate::ipc::MAX_CONTROL_CLIENTS,
+                        timeout.as_secs_f64()
+                    ));
+                }
+                // Spread the retries of many waiting clients (pid-dependent 0-19 ms on top).
+                let jitter = Duration::from_millis(u64::from(
+                    (std::process::id().wrapping_mul(7919) ^ tries.wrapping_mul(104_729)) % 20,
+                ));
+                std::thread::sleep(SLOT_RETRY + jitter);
+            }
+            other => return other,
+        }
+    }
+}
+
+/// One attempt of [`request`]: its own node, client and notifier, all dropped on return.
+fn request_once(
+    channel: &Channel,
+    req: ControlRequest,
+    deadline: Instant,
     timeout: Duration,
 ) -> Result<String, String> {
     let node = channel
@@ -260,8 +339,6 @@ pub fn request(
         .event_service(&node, CTL_READY)
         .ok()
         .and_then(|ev| ev.notifier_builder().create().ok());
-    let req = ControlRequest::new(kind, body).ok_or("request body too long")?;
-    let deadline = Instant::now() + timeout;
     // The server may not be connected yet right after the client is created: retry until the deadline.
     loop {
         let pending = client

@@ -135,6 +135,54 @@ impl Drop for WakeOnDrop {
     }
 }
 
+/// Longest wait for the tick thread's first tick at start-up.
+const START_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// How long a stop during start-up waits for the tick thread to see it.
+const STOP_JOIN_WAIT: Duration = Duration::from_secs(2);
+
+/// How the tick thread's start-up ended.
+enum Ready {
+    /// First tick done; real-time outcomes.
+    Ready(Vec<String>),
+    /// Its ports could not be opened.
+    Failed(String),
+    /// SIGTERM/SIGINT came first.
+    Stopped,
+    /// No first tick within [`START_TIMEOUT`].
+    TimedOut,
+    /// It ended without a word (a panic).
+    Ended,
+}
+
+/// Waits for the tick thread's first tick, a stop signal, or [`START_TIMEOUT`].
+fn wait_ready(
+    ready: &std::sync::mpsc::Receiver<Result<Vec<String>, String>>,
+    term: &AtomicBool,
+) -> Ready {
+    use std::sync::mpsc::RecvTimeoutError;
+    let until = Instant::now() + START_TIMEOUT;
+    loop {
+        if term.load(Ordering::Relaxed) {
+            return Ready::Stopped;
+        }
+        let left = until.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Ready::TimedOut;
+        }
+        match ready.recv_timeout(left.min(Duration::from_millis(20))) {
+            Ok(Ok(o)) => return Ready::Ready(o),
+            Ok(Err(e)) => return Ready::Failed(e),
+            Err(RecvTimeoutError::Timeout) => {}
+            // The sender is gone: the tick thread saw the stop before its first tick, or died.
+            Err(RecvTimeoutError::Disconnected) if term.load(Ordering::Relaxed) => {
+                return Ready::Stopped
+            }
+            Err(RecvTimeoutError::Disconnected) => return Ready::Ended,
+        }
+    }
+}
+
 /// Sets up `tracing` for the daemon: `RUST_LOG` overrides `level`; no ANSI colour unless stderr is a
 /// terminal (journald gets plain text).
 ///
@@ -174,6 +222,8 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
     let cfg: DaemonConfig = config::load(path)?;
     init_logging(&cfg.log.level);
     let channel = channel_of(&cfg)?;
+    // One daemon per namespace: held until the process ends (the kernel drops it even on SIGKILL).
+    let _instance = channel.lock_instance()?;
     let term = Arc::new(AtomicBool::new(false));
     let hup = Arc::new(AtomicBool::new(false));
     for sig in [SIGTERM, SIGINT] {
@@ -230,20 +280,42 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
             })
             .map_err(|e| DaemonError::Startup(format!("spawn tick thread: {e}")))?
     };
-    let rt_outcomes = match ready_rx.recv_timeout(Duration::from_secs(30)) {
-        Ok(Ok(o)) => o,
-        Ok(Err(e)) => {
+    let rt_outcomes = match wait_ready(&ready_rx, &term) {
+        Ready::Ready(o) => o,
+        Ready::Failed(e) => {
             term.store(true, Ordering::Relaxed);
             let _ = tick_thread.join();
             return Err(DaemonError::Startup(format!(
                 "tick thread failed to start: {e}"
             )));
         }
-        Err(_) => {
+        Ready::Stopped => {
+            // SIGTERM/SIGINT during start-up: a clean stop. The tick thread ends before its first
+            // tick (nothing was published) or, if it got that far, after its final bypass.
             term.store(true, Ordering::Relaxed);
-            return Err(DaemonError::Startup(
-                "tick thread did not run its first tick within 30 s".into(),
-            ));
+            let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Stopping]);
+            let until = Instant::now() + STOP_JOIN_WAIT;
+            while !tick_thread.is_finished() && Instant::now() < until {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            if tick_thread.is_finished() {
+                let _ = tick_thread.join();
+            }
+            info!("stopped by a signal during start-up");
+            return Ok(());
+        }
+        Ready::TimedOut => {
+            term.store(true, Ordering::Relaxed);
+            return Err(DaemonError::Startup(format!(
+                "tick thread did not run its first tick within {} s (opening its iceoryx2 ports hangs; {})",
+                START_TIMEOUT.as_secs(),
+                channel.diagnose()
+            )));
+        }
+        Ready::Ended => {
+            term.store(true, Ordering::Relaxed);
+            let _ = tick_thread.join();
+            return Err(DaemonError::TickThreadEnded);
         }
     };
 

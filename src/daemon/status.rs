@@ -181,6 +181,8 @@ pub struct Shared {
     pub op_to_cmd: Histogram<u64>,
     /// Tick counters.
     pub tick: TickCounters,
+    /// Tick period in effect, ms (0 before the first snapshot).
+    pub tick_period_ms: f64,
     /// Engine counters.
     pub engine: EngineCounters,
     /// Per-loop status.
@@ -196,6 +198,7 @@ impl Default for Shared {
             exec: new_histogram(),
             op_to_cmd: new_histogram(),
             tick: TickCounters::default(),
+            tick_period_ms: 0.0,
             engine: EngineCounters::default(),
             loops: Vec::new(),
             updated_ns: 0,

@@ -129,6 +129,8 @@ fn apply_realtime(cfg: &DaemonConfig) -> (Vec<String>, Option<std::fs::File>) {
 
 struct Timing {
     period_ns: u64,
+    /// The configured period, ms, as status shows it (changes with a reload).
+    period_ms: f64,
     /// Values since the last snapshot, replayed into the shared histograms at the snapshot.
     values: TickTimings,
     counters: TickCounters,
@@ -165,6 +167,7 @@ pub fn run(setup: TickSetup) {
     rt::release_free_heap();
     let mut t = Timing {
         period_ns: period_ns(&cfg),
+        period_ms: cfg.daemon.tick_period_ms,
         values: TickTimings::default(),
         counters: TickCounters::default(),
     };
@@ -224,6 +227,7 @@ pub fn run(setup: TickSetup) {
                     let grow = new_cfg.loops.len() > engine.len();
                     engine.reload(&new_cfg);
                     t.period_ns = period_ns(&new_cfg);
+                    t.period_ms = new_cfg.daemon.tick_period_ms;
                     if grow {
                         match open_ports(&channel, new_cfg.loops.len()) {
                             Ok(p) => ports = p,
@@ -417,6 +421,7 @@ fn wait_event(ports: &Ports, deadline: u64, term: &AtomicBool) -> bool {
 fn publish_snapshot(s: &mut Shared, engine: &Engine, t: &mut Timing, now: u64, loops: bool) {
     t.values.replay_into(s);
     s.tick = t.counters;
+    s.tick_period_ms = t.period_ms;
     s.engine = engine.counters();
     if loops {
         engine.status_into(&mut s.loops);
