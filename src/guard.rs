@@ -50,15 +50,8 @@ pub fn user(uid: u32) -> String {
     let mut pwd: libc::passwd = unsafe { std::mem::zeroed() };
     let mut out: *mut libc::passwd = std::ptr::null_mut();
     // SAFETY: getpwuid_r writes into our buffers only, and `out` points to `pwd` on success.
-    let rc = unsafe {
-        libc::getpwuid_r(
-            uid,
-            &mut pwd,
-            buf.as_mut_ptr().cast(),
-            buf.len(),
-            &mut out,
-        )
-    };
+    let rc =
+        unsafe { libc::getpwuid_r(uid, &mut pwd, buf.as_mut_ptr().cast(), buf.len(), &mut out) };
     if rc == 0 && !out.is_null() && !pwd.pw_name.is_null() {
         // SAFETY: pw_name is a NUL-terminated string inside `buf`.
         let name = unsafe { std::ffi::CStr::from_ptr(pwd.pw_name) };
@@ -126,11 +119,14 @@ fn segment_valid(path: &Path) -> std::io::Result<(bool, String)> {
 ///   prefix of their own: whoever made it can stop every new node at will). With the default
 ///   prefix, or for a tool run as root (`sudo stictiond status` of a daemon running as its own
 ///   user), a valid foreign segment is accepted and reported as [`SegmentState::Foreign`].
+/// * `repair`: whether a corrupt segment of ours may be removed (the daemon and its plant side,
+///   not the tools: their warning would go nowhere).
 /// * `alive_nodes`: whether any iceoryx2 node of this prefix is alive (asked only when a corrupt
 ///   segment of ours would be removed).
 pub fn check_global_segment(
     prefix: &str,
     strict: bool,
+    repair: bool,
     alive_nodes: impl FnOnce() -> bool,
 ) -> Result<SegmentState, GuardError> {
     let path = global_segment_path(prefix);
@@ -161,7 +157,8 @@ pub fn check_global_segment(
         Err(e) => return Err(GuardError(format!("iceoryx2 segment {shown}: {e}"))),
     };
     if !valid {
-        if ours && !alive_nodes() {
+        let alive = repair && ours && alive_nodes();
+        if repair && ours && !alive {
             std::fs::remove_file(&path).map_err(|e| {
                 GuardError(format!(
                     "iceoryx2 segment {shown} is corrupt ({why}) and could not be removed: {e}"
@@ -171,8 +168,11 @@ pub fn check_global_segment(
                 "iceoryx2 segment {shown} was corrupt ({why}); removed it (no live node), iceoryx2 makes a new one"
             )));
         }
-        let who = if ours {
-            "its owner's iceoryx2 programs are still running".to_string()
+        let who = if ours && alive {
+            "iceoryx2 programs of this prefix are still running".to_string()
+        } else if ours {
+            "a daemon or plant side of this prefix removes it when it starts with no other running"
+                .to_string()
         } else {
             format!(
                 "it belongs to {owner}, not to this process ({})",
@@ -332,9 +332,15 @@ mod tests {
         let path = global_segment_path(&prefix);
         let (valid, why) = segment_valid(&path).expect("iceoryx2 made the segment by that name");
         assert!(valid, "{why}");
-        assert_eq!(check_global_segment(&prefix, true, || true).unwrap(), SegmentState::Ok);
+        assert_eq!(
+            check_global_segment(&prefix, true, true, || true).unwrap(),
+            SegmentState::Ok
+        );
         let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
-        assert_eq!(mode, 0o600, "the daemon's side makes its own prefix's segment private");
+        assert_eq!(
+            mode, 0o600,
+            "the daemon's side makes its own prefix's segment private"
+        );
         drop(node);
         crate::ipc::remove_prefix_files(&prefix);
     }
@@ -344,15 +350,15 @@ mod tests {
         let prefix = unique_prefix("bad");
         let path = global_segment_path(&prefix);
         std::fs::write(&path, [0xFFu8; 16]).unwrap();
-        let e = check_global_segment(&prefix, true, || true).unwrap_err();
+        let e = check_global_segment(&prefix, true, true, || true).unwrap_err();
         assert!(e.0.contains(&path.display().to_string()), "{e}");
         assert!(e.0.contains("still running"), "{e}");
         assert!(path.exists());
-        let r = check_global_segment(&prefix, true, || false).unwrap();
+        let r = check_global_segment(&prefix, true, true, || false).unwrap();
         assert!(matches!(r, SegmentState::Removed(_)), "{r:?}");
         assert!(!path.exists());
         assert_eq!(
-            check_global_segment(&prefix, true, || false).unwrap(),
+            check_global_segment(&prefix, true, true, || false).unwrap(),
             SegmentState::Missing
         );
     }
@@ -363,10 +369,7 @@ mod tests {
         let path = dir.path().join(lock_file_name("p_", "ns"));
         let lock = InstanceLock::acquire(&path, "ns").unwrap();
         let e = InstanceLock::acquire(&path, "ns").unwrap_err();
-        assert!(
-            e.0.contains(&format!("pid {}", std::process::id())),
-            "{e}"
-        );
+        assert!(e.0.contains(&format!("pid {}", std::process::id())), "{e}");
         assert!(e.0.contains("already running in namespace \"ns\""), "{e}");
         drop(lock);
         let again = InstanceLock::acquire(&path, "ns").unwrap();

@@ -280,8 +280,10 @@ impl Channel {
 
     /// The daemon's instance lock file of this channel ([`crate::guard::InstanceLock`]).
     pub fn lock_path(&self) -> std::path::PathBuf {
-        self.root_dir()
-            .join(crate::guard::lock_file_name(&self.prefix(), &self.namespace))
+        self.root_dir().join(crate::guard::lock_file_name(
+            &self.prefix(),
+            &self.namespace,
+        ))
     }
 
     /// Takes the one-daemon-per-namespace lock, or says which process holds it.
@@ -355,7 +357,9 @@ impl Channel {
         let node_name = NodeName::new(name).map_err(|e| err("node name", e))?;
         let prefix = self.prefix();
         let strict = !(self.tool && crate::guard::euid() == 0);
-        match crate::guard::check_global_segment(&prefix, strict, || self.any_alive_node()) {
+        let repair = !self.tool;
+        match crate::guard::check_global_segment(&prefix, strict, repair, || self.any_alive_node())
+        {
             Ok(crate::guard::SegmentState::Foreign(why)) if !self.tool => {
                 tracing::warn!("{why}")
             }

@@ -125,7 +125,11 @@ fn another_user_cannot_keep_the_daemon_from_coming_back() {
     let mut d = rig.start_daemon(&cfg);
     let mode = std::fs::metadata(&seg).unwrap().permissions().mode() & 0o777;
     assert_eq!(mode, 0o600, "{seg_s} must be private to its owner");
-    assert_ne!(sh_as_nobody(&ff16), Some(0), "nobody must not write {seg_s}");
+    assert_ne!(
+        sh_as_nobody(&ff16),
+        Some(0),
+        "nobody must not write {seg_s}"
+    );
     assert_ne!(sh_as_nobody(&format!(": > {seg_s}")), Some(0));
     d.signal(libc::SIGTERM);
     assert_eq!(d.wait_exit(Duration::from_secs(5)), Some(0));
@@ -259,8 +263,9 @@ fn a_fifo_or_an_oversized_file_as_config_is_refused_at_once() {
 #[test]
 fn status_timeout_must_be_a_finite_positive_number() {
     for bad in ["nan", "NaN", "inf", "-1", "0", "1e9", "abc", ""] {
+        let arg = format!("--timeout={bad}");
         let (code, _, err) = run_bounded(
-            stictiond(&["status", "--namespace", "nope", "--timeout", bad]),
+            stictiond(&["status", "--namespace", "nope", &arg]),
             Duration::from_secs(10),
             "status --timeout",
         );
@@ -327,7 +332,11 @@ fn sixteen_parallel_status_calls_all_get_an_answer() {
             failures.push(String::from_utf8_lossy(&out.stderr).into_owned());
         }
     }
-    assert!(failures.is_empty(), "{} of 16 failed: {failures:#?}", failures.len());
+    assert!(
+        failures.is_empty(),
+        "{} of 16 failed: {failures:#?}",
+        failures.len()
+    );
     d.signal(libc::SIGTERM);
     assert_eq!(d.wait_exit(Duration::from_secs(5)), Some(0));
 }
@@ -359,8 +368,14 @@ fn status_and_ctl_by_another_user_say_whose_daemon_it_is() {
         let c = as_nobody(&args, None).unwrap();
         let (code, _, err) = run_bounded(c, Duration::from_secs(10), "as nobody");
         assert_eq!(code, Some(1), "{args:?}: {err}");
-        assert!(err.contains("user root (uid 0)"), "names the daemon's user: {err}");
-        assert!(err.contains("must run as the user the daemon runs as"), "{err}");
+        assert!(
+            err.contains("user root (uid 0)"),
+            "names the daemon's user: {err}"
+        );
+        assert!(
+            err.contains("must run as the user the daemon runs as"),
+            "{err}"
+        );
     }
     // The daemon was not touched.
     assert_eq!(loop0(&rig.status(&cfg).unwrap())["enabled"], true);
