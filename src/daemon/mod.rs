@@ -142,7 +142,7 @@ const START_TIMEOUT: Duration = Duration::from_secs(30);
 const STOP_JOIN_WAIT: Duration = Duration::from_secs(2);
 
 /// How the tick thread's start-up ended.
-enum Ready {
+enum StartUp {
     /// First tick done; real-time outcomes.
     Ready(Vec<String>),
     /// Its ports could not be opened.
@@ -159,26 +159,26 @@ enum Ready {
 fn wait_ready(
     ready: &std::sync::mpsc::Receiver<Result<Vec<String>, String>>,
     term: &AtomicBool,
-) -> Ready {
+) -> StartUp {
     use std::sync::mpsc::RecvTimeoutError;
     let until = Instant::now() + START_TIMEOUT;
     loop {
         if term.load(Ordering::Relaxed) {
-            return Ready::Stopped;
+            return StartUp::Stopped;
         }
         let left = until.saturating_duration_since(Instant::now());
         if left.is_zero() {
-            return Ready::TimedOut;
+            return StartUp::TimedOut;
         }
         match ready.recv_timeout(left.min(Duration::from_millis(20))) {
-            Ok(Ok(o)) => return Ready::Ready(o),
-            Ok(Err(e)) => return Ready::Failed(e),
+            Ok(Ok(o)) => return StartUp::Ready(o),
+            Ok(Err(e)) => return StartUp::Failed(e),
             Err(RecvTimeoutError::Timeout) => {}
             // The sender is gone: the tick thread saw the stop before its first tick, or died.
             Err(RecvTimeoutError::Disconnected) if term.load(Ordering::Relaxed) => {
-                return Ready::Stopped
+                return StartUp::Stopped
             }
-            Err(RecvTimeoutError::Disconnected) => return Ready::Ended,
+            Err(RecvTimeoutError::Disconnected) => return StartUp::Ended,
         }
     }
 }
@@ -281,15 +281,15 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
             .map_err(|e| DaemonError::Startup(format!("spawn tick thread: {e}")))?
     };
     let rt_outcomes = match wait_ready(&ready_rx, &term) {
-        Ready::Ready(o) => o,
-        Ready::Failed(e) => {
+        StartUp::Ready(o) => o,
+        StartUp::Failed(e) => {
             term.store(true, Ordering::Relaxed);
             let _ = tick_thread.join();
             return Err(DaemonError::Startup(format!(
                 "tick thread failed to start: {e}"
             )));
         }
-        Ready::Stopped => {
+        StartUp::Stopped => {
             // SIGTERM/SIGINT during start-up: a clean stop. The tick thread ends before its first
             // tick (nothing was published) or, if it got that far, after its final bypass.
             term.store(true, Ordering::Relaxed);
@@ -304,7 +304,7 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
             info!("stopped by a signal during start-up");
             return Ok(());
         }
-        Ready::TimedOut => {
+        StartUp::TimedOut => {
             term.store(true, Ordering::Relaxed);
             return Err(DaemonError::Startup(format!(
                 "tick thread did not run its first tick within {} s (opening its iceoryx2 ports hangs; {})",
@@ -312,7 +312,7 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
                 channel.diagnose()
             )));
         }
-        Ready::Ended => {
+        StartUp::Ended => {
             term.store(true, Ordering::Relaxed);
             let _ = tick_thread.join();
             return Err(DaemonError::TickThreadEnded);
