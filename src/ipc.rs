@@ -303,7 +303,7 @@ impl Channel {
         let seg = crate::guard::global_segment_path(&self.prefix());
         if self.tool && std::fs::symlink_metadata(&seg).is_err() {
             return Err(IpcError(format!(
-                "no daemon is running in namespace {:?}: no iceoryx2 program ever ran under prefix {:?} ({} is missing)",
+                "no answer from a daemon in namespace {:?}: none is running, no iceoryx2 program ever ran under prefix {:?} ({} is missing)",
                 self.namespace,
                 self.prefix(),
                 seg.display()
