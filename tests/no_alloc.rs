@@ -226,8 +226,9 @@ fn counter_catches_an_allocation_in_the_loop() {
 /// [`Engine::decide`], the events, the timing histograms and the status snapshot the tick thread
 /// refreshes, and now and then [`Engine::bypass`], for many ticks after start. Every compensator,
 /// and every path the engine has: in-order and out-of-order batches (lookup by id), unknown loop
-/// ids, repeated seqs, seq gaps and seq going backwards, NaN and out-of-range OP, and missing
-/// samples (stale, then recovered).
+/// ids, repeated seqs, seq gaps and seq going backwards, NaN and out-of-range OP, missing
+/// samples (stale, then recovered), a compensator that gives NaN (bad output), and a loop fed by
+/// two sender PIDs now and then (multiple publishers, then one again).
 #[test]
 fn daemon_engine_tick_does_not_allocate() {
     use stictiond::daemon::engine::{Engine, EventKind};
@@ -245,7 +246,14 @@ fn daemon_engine_tick_does_not_allocate() {
             100 + i
         ));
     }
-    let cfg: stictiond::config::DaemonConfig = config::parse(&text, "engine test").unwrap();
+    let mut cfg: stictiond::config::DaemonConfig = config::parse(&text, "engine test").unwrap();
+    // Past validation: omega = 1e308 * 2 pi overflows, every f_k is NaN (bad output).
+    cfg.loops[LOOPS - 1].compensator = Method::Sinusoid {
+        amplitude: 1.0,
+        omega: None,
+        multiplier: Some(1e308),
+        period: Some(1.0),
+    };
     let mut engine = Engine::new(&cfg);
     let mut seqs = [0u64; LOOPS];
     let mut batch = [OpSample::default(); LOOPS + 1];
@@ -254,7 +262,7 @@ fn daemon_engine_tick_does_not_allocate() {
 
     // One tick of the daemon, `t` choosing which paths the samples take.
     let mut tick =
-        |t: u64, engine: &mut Engine, shared: &mut Shared, seen: &mut [u64; 5], good: &mut u64| {
+        |t: u64, engine: &mut Engine, shared: &mut Shared, seen: &mut [u64; 16], good: &mut u64| {
             let mut n = 0;
             for (i, seq) in seqs.iter_mut().enumerate() {
                 let phase = (t + 7 * i as u64) % 50;
@@ -297,7 +305,13 @@ fn daemon_engine_tick_does_not_allocate() {
                 batch[..n].reverse(); // positions no longer match: lookup by id
             }
             for (pos, s) in batch[..n].iter().enumerate() {
-                engine.ingest(pos, s);
+                // Loop 100 has a second publisher for 40 of every 1000 ticks.
+                let pid = if s.loop_id == 100 && t % 1000 < 40 && t % 2 == 0 {
+                    2000
+                } else {
+                    1000
+                };
+                engine.ingest_from(pos, pid, s);
             }
             let now = 1_000 + t * 1_000_000;
             let commands = engine.decide(now);
@@ -327,11 +341,11 @@ fn daemon_engine_tick_does_not_allocate() {
             }
         };
 
-    let (mut seen, mut good) = ([0u64; 5], 0u64);
+    let (mut seen, mut good) = ([0u64; 16], 0u64);
     for t in 0..100 {
         tick(t, &mut engine, &mut shared, &mut seen, &mut good);
     }
-    let (mut seen, mut good) = ([0u64; 5], 0u64);
+    let (mut seen, mut good) = ([0u64; 16], 0u64);
     let n = allocations_during(|| {
         for t in 100..100 + TICKS {
             tick(t, &mut engine, &mut shared, &mut seen, &mut good);
@@ -344,6 +358,10 @@ fn daemon_engine_tick_does_not_allocate() {
         EventKind::BadInput,
         EventKind::SeqBackwards,
         EventKind::SeqGap,
+        EventKind::BadOutput,
+        EventKind::MultiplePublishers,
+        EventKind::SinglePublisher,
+        EventKind::UnknownLoop,
     ] {
         assert!(seen[kind as usize] > 0, "no {kind:?} event in the window");
     }

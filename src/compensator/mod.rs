@@ -193,6 +193,17 @@ impl Method {
                     if !(t.is_finite() && *t > 0.0) {
                         return Err(("period", format!("must be > 0 s, got {t}")));
                     }
+                    // Both finite, yet ω = multiplier·2π/period can overflow (1e308 · 2π = inf).
+                    let w = m * 2.0 * std::f64::consts::PI / t;
+                    if !(w.is_finite() && w > 0.0) {
+                        return Err((
+                            "multiplier",
+                            format!(
+                                "gives omega = multiplier * 2 pi / period = {w} rad/s, \
+                                 which must be a finite number > 0"
+                            ),
+                        ));
+                    }
                 }
                 _ => {
                     return Err((
@@ -202,6 +213,45 @@ impl Method {
                 }
             },
             _ => {}
+        }
+        Ok(())
+    }
+}
+
+impl Method {
+    /// Largest phase step ω·h of a sinusoid, rad per sample: above π (the Nyquist frequency)
+    /// the sampled dither aliases to a lower frequency than the one configured.
+    pub const MAX_PHASE_STEP: f64 = std::f64::consts::PI;
+
+    /// [`Method::validate`], plus the quantities derived with the loop it runs on: at sample
+    /// time `h` (s) the sinusoid's phase step ω·h must be finite and at most
+    /// [`Method::MAX_PHASE_STEP`], and the amplitude must not exceed the valve span
+    /// `span_width` (%), since a larger f_k can only drive u to a span limit.
+    pub fn validate_for(&self, h: f64, span_width: f64) -> Result<(), (&'static str, String)> {
+        self.validate()?;
+        let amp = self.amplitude();
+        if amp > span_width {
+            return Err((
+                "amplitude",
+                format!("must not exceed the valve span ({span_width} %), got {amp}"),
+            ));
+        }
+        if let (Method::Sinusoid { omega, .. }, Some(w)) = (self, self.omega()) {
+            let step = w * h;
+            if !(step.is_finite() && step <= Self::MAX_PHASE_STEP) {
+                let key = if omega.is_some() {
+                    "omega"
+                } else {
+                    "multiplier"
+                };
+                return Err((
+                    key,
+                    format!(
+                        "gives a phase step omega * sample_time = {w} rad/s * {h} s = {step} rad \
+                         per sample, which must be at most pi (the Nyquist frequency)"
+                    ),
+                ));
+            }
         }
         Ok(())
     }
@@ -565,6 +615,48 @@ mod tests {
         assert_eq!(bad.validate().unwrap_err().0, "omega");
         let bad = Method::ConstantReinforcement { amplitude: -1.0 };
         assert_eq!(bad.validate().unwrap_err().0, "amplitude");
+    }
+
+    fn sinusoid(amplitude: f64, multiplier: f64, period: f64) -> Method {
+        Method::Sinusoid {
+            amplitude,
+            omega: None,
+            multiplier: Some(multiplier),
+            period: Some(period),
+        }
+    }
+
+    #[test]
+    fn derived_quantities_are_validated() {
+        // multiplier = 1e308 is finite, but omega = 1e308 * 2 pi / 1 overflows to inf.
+        let (k, r) = sinusoid(1.0, 1e308, 1.0).validate().unwrap_err();
+        assert_eq!(k, "multiplier");
+        assert!(r.contains("inf"), "{r}");
+        // Above Nyquist at the loop's sample time.
+        let fast = sinusoid(1.0, 30.0, 40.0);
+        assert!(fast.validate().is_ok());
+        let (k, r) = fast.validate_for(1.0, 100.0).unwrap_err();
+        assert_eq!(k, "multiplier");
+        assert!(r.contains("at most pi"), "{r}");
+        assert!(fast.validate_for(0.1, 100.0).is_ok());
+        let w = Method::Sinusoid {
+            amplitude: 1.0,
+            omega: Some(1e300),
+            multiplier: None,
+            period: None,
+        };
+        assert_eq!(w.validate_for(1.0, 100.0).unwrap_err().0, "omega");
+        // Amplitude beyond the span.
+        let (k, r) = sinusoid(1e300, 1.0, 40.0)
+            .validate_for(1.0, 100.0)
+            .unwrap_err();
+        assert_eq!(k, "amplitude");
+        assert!(r.contains("valve span (100 %)"), "{r}");
+        let big = Method::ConstantReinforcement { amplitude: 60.0 };
+        assert!(big.validate_for(1.0, 100.0).is_ok());
+        assert_eq!(big.validate_for(1.0, 50.0).unwrap_err().0, "amplitude");
+        // The paper's cases pass.
+        assert!(sinusoid(10.0, 8.0, 40.0).validate_for(1.0, 100.0).is_ok());
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! Configuration of the daemon (`stictiond run`): tick, fail-safe, real-time, IPC, logging, loops.
 
 use super::{
-    check, finite, positive, validate_auto, validate_method, validate_namespace, validate_prefix,
+    check, finite, positive, validate_auto, validate_namespace, validate_prefix,
     validate_root_path, AutoConfig, Invalid, Validate,
 };
 use crate::compensator::Method;
@@ -283,7 +283,9 @@ impl Validate for DaemonConfig {
                     l.span_min, l.span_max
                 )
             })?;
-            validate_method(&l.compensator, &key("compensator"))?;
+            l.compensator
+                .validate_for(l.sample_time, l.span_max - l.span_min)
+                .map_err(|(k, r)| (key(&format!("compensator.{k}")), r))?;
             if let Some(a) = l.auto.as_ref() {
                 validate_auto(a, &key("auto"))?;
                 if a.enabled {

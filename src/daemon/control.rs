@@ -396,7 +396,7 @@ pub fn format_status(v: &serde_json::Value) -> String {
             num(&l["last_op"], 3),
             num(&l["last_u"], 3),
             num(&l["last_fk"], 3),
-            l["quality"].as_str().unwrap_or("?"),
+            l["quality"].as_str().unwrap_or("-"),
             txt(&l["ticks_since_sample"]),
             txt(&c["samples"]),
             bad,

@@ -8,7 +8,7 @@ use super::auto::{Action, AutoEventKind, AutoLoop, AutoState, AutoStatus, Step};
 use crate::compensator::Method;
 use crate::config::{DaemonConfig, LoopConfig};
 use crate::ipc::{method_code_of, Command, OpSample};
-use crate::loop_core::{Counters, Decision, LoopCore, Quality};
+use crate::loop_core::{Counters, Decision, LoopCore, Quality, QualityCounts};
 use serde::Serialize;
 use std::collections::HashMap;
 
@@ -25,10 +25,18 @@ pub enum EventKind {
     SeqBackwards,
     /// Samples lost between two seqs.
     SeqGap,
+    /// The compensator produced a non-finite or out-of-span f_k or u: passed OP through.
+    BadOutput,
+    /// A second publisher (another sender PID) feeds the loop: passing OP through.
+    MultiplePublishers,
+    /// One publisher alone again: compensating.
+    SinglePublisher,
+    /// Samples for loop ids this daemon does not serve (daemon-wide, one summary line).
+    UnknownLoop,
 }
 
 impl EventKind {
-    const COUNT: usize = 5;
+    const COUNT: usize = 9;
     fn index(self) -> usize {
         self as usize
     }
@@ -37,14 +45,19 @@ impl EventKind {
 /// One event for the log.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LoopEvent {
-    /// Loop id.
+    /// Loop id (`UnknownLoop`: the newest unknown id).
     pub loop_id: u32,
     /// Kind.
     pub kind: EventKind,
-    /// Seq of the last accepted sample.
+    /// Seq of the sample involved (`Stale`: of the last sample received).
     pub seq: u64,
     /// The OP value involved (NaN if none).
     pub op: f64,
+    /// `UnknownLoop`: samples for unknown loop ids since the last such line; `SeqGap`: samples
+    /// missed; otherwise 0.
+    pub count: u64,
+    /// `MultiplePublishers`: the two sender PIDs seen (previous, newest); otherwise 0.
+    pub pids: [u32; 2],
 }
 
 /// An auto-mode transition (or, at debug level, an assessment) worth a log line, with its evidence.
@@ -83,8 +96,9 @@ pub struct LoopStatus {
     pub last_u: f64,
     /// Last compensation term, %.
     pub last_fk: f64,
-    /// Quality of the last command.
-    pub quality: Quality,
+    /// Quality of the last command (`None`: no command published yet, the loop never had a
+    /// usable OP).
+    pub quality: Option<Quality>,
     /// Ticks since the last new sample.
     pub ticks_since_sample: u32,
     /// Core counters (samples, bad input, seq anomalies).
@@ -93,8 +107,12 @@ pub struct LoopStatus {
     pub repeats: u64,
     /// Times the loop went stale.
     pub stale_events: u64,
-    /// Commands per quality: good, stale_input, bad_input, bypass.
-    pub quality_counts: [u64; 4],
+    /// Times a second publisher (sender PID) of this loop's OP was detected.
+    pub multiple_publishers: u64,
+    /// Sender PID of the newest OP sample (0: none yet).
+    pub sender_pid: u32,
+    /// Commands published per quality.
+    pub quality_counts: QualityCounts,
     /// Auto mode (loops with `[loop.auto]` only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub auto: Option<AutoStatus>,
@@ -127,7 +145,8 @@ struct LoopHot {
     core: LoopCore,
     last: Decision,
     last_sample: Option<Answered>,
-    quality_counts: [u64; 4],
+    senders: Senders,
+    quality_counts: QualityCounts,
     auto: Option<Box<AutoLoop>>,
     ticks_since_sample: u32,
     method_code: u8,
@@ -140,6 +159,7 @@ struct LoopCold {
     cfg: LoopConfig,
     repeats: u64,
     stale_events: u64,
+    multiple_publishers: u64,
     last_logged_ns: [u64; EventKind::COUNT],
     auto_logged_ns: u64,
 }
@@ -164,6 +184,65 @@ impl LoopHot {
     }
 }
 
+/// Sender PIDs recently seen per loop, to tell a second publisher from a restarted one.
+const RECENT_SENDERS: usize = 4;
+
+/// Which processes publish a loop's OP. A publisher restart shows as one switch to a new sender
+/// PID; a second publisher as samples that return to a PID seen shortly before (A, B, A). The
+/// loop then passes OP through until no such return happened for a window of ticks.
+#[derive(Debug, Clone, Copy, Default)]
+struct Senders {
+    /// Sender PID of the newest sample (0: none yet, or not known).
+    current: u32,
+    /// Recently seen sender PIDs with the tick each was last seen at (PID 0: free entry).
+    recent: [(u32, u64); RECENT_SENDERS],
+    /// More than one publisher until this tick (exclusive); 0: never.
+    conflict_until: u64,
+    /// The loop is passing through for more than one publisher.
+    in_conflict: bool,
+    /// A new episode began since the last tick: the two PIDs involved.
+    started: Option<[u32; 2]>,
+}
+
+impl Senders {
+    /// Takes in a sample from `pid` at `tick`; `window` is the conflict window in ticks.
+    #[inline]
+    fn on_sample(&mut self, pid: u32, tick: u64, window: u64) {
+        if pid == 0 {
+            return;
+        }
+        let slot = match self.recent.iter().position(|&(p, _)| p == pid) {
+            Some(i) => {
+                let (_, seen) = self.recent[i];
+                if pid != self.current && tick.saturating_sub(seen) <= window {
+                    // Back to a PID seen shortly before: two publishers interleave.
+                    if !self.in_conflict && self.started.is_none() {
+                        self.started = Some([self.current, pid]);
+                    }
+                    self.conflict_until = tick.saturating_add(window);
+                }
+                i
+            }
+            None => {
+                // New (or long gone) PID: a first sample or a restart. Replace the oldest entry.
+                let mut oldest = 0;
+                for (i, &(p, seen)) in self.recent.iter().enumerate() {
+                    if p == 0 {
+                        oldest = i;
+                        break;
+                    }
+                    if seen < self.recent[oldest].1 {
+                        oldest = i;
+                    }
+                }
+                oldest
+            }
+        };
+        self.recent[slot] = (pid, tick);
+        self.current = pid;
+    }
+}
+
 /// A new loop's hot and cold parts.
 fn new_loop(cfg: &LoopConfig, position: usize) -> (LoopHot, LoopCold) {
     let auto = AutoLoop::for_loop(cfg, position);
@@ -182,7 +261,8 @@ fn new_loop(cfg: &LoopConfig, position: usize) -> (LoopHot, LoopCold) {
             core,
             last,
             last_sample: None,
-            quality_counts: [0; 4],
+            senders: Senders::default(),
+            quality_counts: QualityCounts::default(),
             auto,
             ticks_since_sample: 0,
             stale: false,
@@ -191,6 +271,7 @@ fn new_loop(cfg: &LoopConfig, position: usize) -> (LoopHot, LoopCold) {
             cfg: cfg.clone(),
             repeats: 0,
             stale_events: 0,
+            multiple_publishers: 0,
             last_logged_ns: [0; EventKind::COUNT],
             auto_logged_ns: 0,
         },
@@ -202,6 +283,9 @@ fn new_loop(cfg: &LoopConfig, position: usize) -> (LoopHot, LoopCold) {
 pub struct EngineCounters {
     /// Samples for loop ids this daemon does not serve.
     pub unknown_loop: u64,
+    /// Commands computed but not published because the loop never had a usable OP (no command
+    /// is derived from nothing).
+    pub withheld: u64,
     /// Control messages applied.
     pub control_applied: u64,
     /// Control messages rejected.
@@ -243,6 +327,13 @@ pub struct Engine {
     index: HashMap<u32, usize>,
     stale_ticks: u32,
     log_interval_ns: u64,
+    /// Ticks decided so far (the clock of the second-publisher window).
+    tick: u64,
+    /// Unknown-loop samples already reported in a log line, when the last line was raised, and
+    /// the newest unknown id.
+    unknown_logged: u64,
+    unknown_logged_ns: u64,
+    unknown_id: u32,
     commands: Vec<Command>,
     oldest_good_op_ns: Option<u64>,
     events: Vec<LoopEvent>,
@@ -261,6 +352,10 @@ impl Engine {
             index: HashMap::new(),
             stale_ticks: cfg.daemon.stale_ticks,
             log_interval_ns: (cfg.daemon.event_log_interval_s * 1e9) as u64,
+            tick: 0,
+            unknown_logged: 0,
+            unknown_logged_ns: 0,
+            unknown_id: 0,
             commands: Vec::new(),
             oldest_good_op_ns: None,
             events: Vec::new(),
@@ -329,7 +424,7 @@ impl Engine {
             .map(|(i, &id)| (id, i))
             .collect();
         self.commands = Vec::with_capacity(self.ids.len());
-        self.events = Vec::with_capacity(self.ids.len() * 2 + 16);
+        self.events = Vec::with_capacity(self.ids.len() * 3 + 16);
         self.auto_events = Vec::with_capacity(self.ids.len() + 16);
         self.counters.reloads += 1;
     }
@@ -346,25 +441,47 @@ impl Engine {
 
     /// Takes in one received OP sample (the newest per loop wins within a tick). `position` is the
     /// sample's index within its batch: when batches list loops in configuration order, the lookup
-    /// is a direct index.
+    /// is a direct index. The sender is not known: see [`Engine::ingest_from`].
     #[inline]
     pub fn ingest(&mut self, position: usize, s: &OpSample) {
+        self.ingest_from(position, 0, s);
+    }
+
+    /// [`Engine::ingest`] of a sample from the process `sender_pid` (the batch header's; 0 if not
+    /// known). Samples of one loop from two processes make it pass OP through (quality
+    /// `multiple_publishers`) until only one has published for [`Engine::publisher_window`] ticks.
+    #[inline]
+    pub fn ingest_from(&mut self, position: usize, sender_pid: u32, s: &OpSample) {
         let idx = match self.ids.get(position) {
             Some(&id) if id == s.loop_id => position,
             _ => match self.index.get(&s.loop_id) {
                 Some(&i) => i,
                 None => {
                     self.counters.unknown_loop += 1;
+                    self.unknown_id = s.loop_id;
                     return;
                 }
             },
         };
+        let window = self.publisher_window();
+        self.hot[idx]
+            .senders
+            .on_sample(sender_pid, self.tick, window);
         self.pending[idx] = Some(*s);
     }
 
+    /// Ticks within which samples of one loop from two sender PIDs count as two publishers, and
+    /// that one publisher must then feed the loop alone before it compensates again:
+    /// 2 × `stale_ticks`, at least 10.
+    pub fn publisher_window(&self) -> u64 {
+        (2 * self.stale_ticks as u64).max(10)
+    }
+
+    /// Queues an event unless one of this kind on this loop was queued less than `interval`
+    /// ago; returns it, to fill in `count`/`pids`.
     #[allow(clippy::too_many_arguments)]
-    fn event(
-        events: &mut Vec<LoopEvent>,
+    fn event<'a>(
+        events: &'a mut Vec<LoopEvent>,
         cold: &mut LoopCold,
         loop_id: u32,
         seq: Option<u64>,
@@ -372,7 +489,7 @@ impl Engine {
         now_ns: u64,
         interval: u64,
         op: f64,
-    ) {
+    ) -> Option<&'a mut LoopEvent> {
         let last = &mut cold.last_logged_ns[kind.index()];
         if *last == 0 || now_ns.saturating_sub(*last) >= interval {
             *last = now_ns.max(1);
@@ -382,9 +499,13 @@ impl Engine {
                     kind,
                     seq: seq.unwrap_or(0),
                     op,
+                    count: 0,
+                    pids: [0; 2],
                 });
+                return events.last_mut();
             }
         }
+        None
     }
 
     /// Applies an auto-mode step to the loop and queues its event (assessments rate-limited).
@@ -420,6 +541,7 @@ impl Engine {
     }
 
     /// Steps every loop once and returns the commands to publish. `now_ns` stamps the commands.
+    /// A loop that never had a usable OP has no command in the batch (nothing to derive it from).
     pub fn decide(&mut self, now_ns: u64) -> &[Command] {
         let Engine {
             ids,
@@ -428,16 +550,23 @@ impl Engine {
             cold,
             stale_ticks,
             log_interval_ns,
+            tick,
+            unknown_logged,
+            unknown_logged_ns,
+            unknown_id,
             commands,
             oldest_good_op_ns,
             events,
             auto_events,
+            counters,
             ..
         } = self;
         commands.clear();
         events.clear();
         auto_events.clear();
         let (stale_ticks, interval) = (*stale_ticks, *log_interval_ns);
+        let this_tick = *tick;
+        *tick += 1;
         let mut oldest = u64::MAX;
         let mut assess_budget = AUTO_ASSESSMENTS_PER_TICK;
         for (i, (slot, pending)) in hot.iter_mut().zip(pending.iter_mut()).enumerate() {
@@ -449,17 +578,67 @@ impl Engine {
                 }
                 other => other,
             };
+            // ---- more than one publisher: pass through until one remains ----
+            if let Some(pids) = slot.senders.started.take() {
+                slot.senders.in_conflict = true;
+                let c = &mut cold[i];
+                c.multiple_publishers += 1;
+                let (seq, op) =
+                    fresh.map_or((slot.core.last_seq(), f64::NAN), |s| (Some(s.seq), s.op));
+                let k = EventKind::MultiplePublishers;
+                if let Some(ev) = Self::event(events, c, id, seq, k, now_ns, interval, op) {
+                    ev.pids = pids;
+                }
+                if let Some(auto) = slot.auto.as_deref_mut() {
+                    let step = auto.on_interruption();
+                    let seq = seq.unwrap_or(0);
+                    Self::auto_step(auto_events, slot, c, id, &step, seq, now_ns, interval);
+                }
+            }
+            if slot.senders.in_conflict {
+                if this_tick < slot.senders.conflict_until {
+                    let d = match fresh {
+                        Some(s) => {
+                            slot.ticks_since_sample = 0;
+                            slot.last_sample = Some(Answered::of(&s));
+                            slot.core.pass_through_op(s.op, Quality::MultiplePublishers)
+                        }
+                        None => {
+                            slot.ticks_since_sample = slot.ticks_since_sample.saturating_add(1);
+                            slot.core.pass_through(Quality::MultiplePublishers)
+                        }
+                    };
+                    let answered = slot.last_sample.unwrap_or_default();
+                    slot.last = d;
+                    if slot.core.has_op() {
+                        slot.quality_counts.add(d.quality);
+                        commands.push(command(id, slot, &d, &answered, now_ns));
+                    } else {
+                        counters.withheld += 1;
+                    }
+                    continue;
+                }
+                // One publisher alone for the whole window: its seqs start afresh.
+                slot.senders.in_conflict = false;
+                slot.core.restart_seq();
+                let (k, c) = (EventKind::SinglePublisher, &mut cold[i]);
+                let (seq, op) = fresh.map_or((None, f64::NAN), |s| (Some(s.seq), s.op));
+                if let Some(ev) = Self::event(events, c, id, seq, k, now_ns, interval, op) {
+                    ev.pids = [slot.senders.current, 0];
+                }
+            }
             let (decision, answered) = match fresh {
                 Some(s) => {
                     let before = slot.core.counters();
                     let d = slot.core.on_sample(s.seq, s.op);
                     let after = slot.core.counters();
-                    let seq = slot.core.last_seq();
+                    let seq = Some(s.seq);
                     let backwards = after.seq_backwards > before.seq_backwards;
                     let bad = after.non_finite > before.non_finite
                         || after.out_of_range > before.out_of_range;
-                    let gap = after.seq_missed > before.seq_missed;
-                    if bad || backwards || gap || slot.stale {
+                    let missed = after.seq_missed - before.seq_missed;
+                    let bad_output = after.bad_output > before.bad_output;
+                    if bad || backwards || missed > 0 || bad_output || slot.stale {
                         let c = &mut cold[i];
                         if bad {
                             let k = EventKind::BadInput;
@@ -469,8 +648,16 @@ impl Engine {
                             let k = EventKind::SeqBackwards;
                             Self::event(events, c, id, seq, k, now_ns, interval, s.op);
                         }
-                        if gap {
+                        if missed > 0 {
                             let k = EventKind::SeqGap;
+                            if let Some(ev) =
+                                Self::event(events, c, id, seq, k, now_ns, interval, s.op)
+                            {
+                                ev.count = missed;
+                            }
+                        }
+                        if bad_output {
+                            let k = EventKind::BadOutput;
                             Self::event(events, c, id, seq, k, now_ns, interval, s.op);
                         }
                         if slot.stale {
@@ -531,13 +718,35 @@ impl Engine {
                 }
             };
             slot.last = decision;
-            slot.quality_counts[decision.quality as usize] += 1;
+            if !slot.core.has_op() {
+                // Never a usable OP: no command derived from nothing (not even a pass-through).
+                counters.withheld += 1;
+                continue;
+            }
+            slot.quality_counts.add(decision.quality);
             if decision.quality == Quality::Good && answered.timestamp_ns != 0 {
                 oldest = oldest.min(answered.timestamp_ns);
             }
             commands.push(command(id, slot, &decision, &answered, now_ns));
         }
         *oldest_good_op_ns = (oldest != u64::MAX).then_some(oldest);
+        // Unknown loop ids: one summary line per interval, however many samples.
+        let unknown = counters.unknown_loop - *unknown_logged;
+        if unknown > 0
+            && (*unknown_logged_ns == 0 || now_ns.saturating_sub(*unknown_logged_ns) >= interval)
+            && events.len() < events.capacity()
+        {
+            *unknown_logged = counters.unknown_loop;
+            *unknown_logged_ns = now_ns.max(1);
+            events.push(LoopEvent {
+                loop_id: *unknown_id,
+                kind: EventKind::UnknownLoop,
+                seq: 0,
+                op: f64::NAN,
+                count: unknown,
+                pids: [0; 2],
+            });
+        }
         commands
     }
 
@@ -553,9 +762,12 @@ impl Engine {
     pub fn bypass(&mut self, now_ns: u64) -> &[Command] {
         self.commands.clear();
         for (&id, slot) in self.ids.iter().zip(self.hot.iter_mut()) {
+            if !slot.core.has_op() {
+                continue;
+            }
             let d = slot.core.pass_through(Quality::Bypass);
             slot.last = d;
-            slot.quality_counts[Quality::Bypass as usize] += 1;
+            slot.quality_counts.add(Quality::Bypass);
             let answered = slot.last_sample.unwrap_or_default();
             self.commands.push(command(id, slot, &d, &answered, now_ns));
         }
@@ -586,7 +798,8 @@ impl Engine {
                 cold.cfg.enabled = *on;
             }
             ControlMsg::SetMethod { method, .. } => {
-                if let Err((k, r)) = method.validate() {
+                let span = cold.cfg.span_max - cold.cfg.span_min;
+                if let Err((k, r)) = method.validate_for(cold.cfg.sample_time, span) {
                     self.counters.control_rejected += 1;
                     return Err(format!("compensator.{k}: {r}"));
                 }
@@ -639,12 +852,14 @@ impl Engine {
                     last_op: f64::NAN,
                     last_u: f64::NAN,
                     last_fk: f64::NAN,
-                    quality: Quality::StaleInput,
+                    quality: None,
                     ticks_since_sample: 0,
                     counters: Counters::default(),
                     repeats: 0,
                     stale_events: 0,
-                    quality_counts: [0; 4],
+                    multiple_publishers: 0,
+                    sender_pid: 0,
+                    quality_counts: QualityCounts::default(),
                     auto: None,
                 });
             }
@@ -655,11 +870,14 @@ impl Engine {
             o.last_op = slot.last_sample.map(|s| s.op).unwrap_or(f64::NAN);
             o.last_u = slot.last.u;
             o.last_fk = slot.last.fk;
-            o.quality = slot.last.quality;
+            // Nothing published while the loop never had a usable OP.
+            o.quality = slot.core.has_op().then_some(slot.last.quality);
             o.ticks_since_sample = slot.ticks_since_sample;
             o.counters = slot.core.counters();
             o.repeats = cold.repeats;
             o.stale_events = cold.stale_events;
+            o.multiple_publishers = cold.multiple_publishers;
+            o.sender_pid = slot.senders.current;
             o.quality_counts = slot.quality_counts;
             // Most loops have no auto mode: leave their `None` alone rather than rewrite the whole
             // (large) option.
@@ -751,7 +969,7 @@ mod tests {
         e.status_into(&mut st);
         assert_eq!(st[0].repeats, 4);
         assert_eq!(st[0].counters.samples, 1);
-        assert_eq!(st[0].quality, Quality::StaleInput);
+        assert_eq!(st[0].quality, Some(Quality::StaleInput));
     }
 
     #[test]
@@ -760,13 +978,220 @@ mod tests {
         e.ingest(0, &sample(3, 0, 10.0));
         e.ingest(1, &sample(99, 0, 10.0));
         let cmds = e.decide(1).to_vec();
-        assert_eq!(cmds[2].quality, Quality::Good as u8);
-        assert_eq!(
-            cmds[0].quality,
-            Quality::StaleInput as u8,
-            "loop 1 never had a sample"
-        );
+        assert_eq!(cmds.len(), 1, "loops 1 and 2 never had a sample: {cmds:?}");
+        assert_eq!((cmds[0].loop_id, cmds[0].quality), (3, Quality::Good as u8));
         assert_eq!(e.counters().unknown_loop, 1);
+    }
+
+    #[test]
+    fn no_command_before_the_first_usable_op() {
+        let mut e = Engine::new(&cfg(2));
+        for t in 1..10 {
+            let cmds = e.decide(t);
+            assert!(
+                cmds.is_empty(),
+                "tick {t}: commands without any OP: {cmds:?}"
+            );
+        }
+        // A NaN OP is no OP to pass through either.
+        e.ingest(0, &sample(1, 0, f64::NAN));
+        assert!(e.decide(10).is_empty());
+        e.ingest(0, &sample(1, 1, 40.0));
+        let cmds = e.decide(11).to_vec();
+        assert_eq!(cmds.len(), 1);
+        assert_eq!((cmds[0].loop_id, cmds[0].u), (1, 40.0));
+        // Loop 2 stays out, through staleness and the final bypass too.
+        for t in 12..20 {
+            assert!(e.decide(t).iter().all(|c| c.loop_id == 1));
+        }
+        let bypass = e.bypass(20).to_vec();
+        assert_eq!(bypass.len(), 1);
+        assert_eq!((bypass[0].loop_id, bypass[0].u), (1, 40.0));
+        let mut st = Vec::new();
+        e.status_into(&mut st);
+        assert_eq!(st[1].quality, None);
+        assert_eq!(st[1].quality_counts, QualityCounts::default());
+        assert_eq!(st[0].quality, Some(Quality::Bypass));
+    }
+
+    #[test]
+    fn an_unsafe_compensator_is_refused_at_run_time_and_passed_through_in_the_tick() {
+        let mut e = Engine::new(&cfg(1));
+        let nan = Method::Sinusoid {
+            amplitude: 1.0,
+            omega: None,
+            multiplier: Some(1e308),
+            period: Some(1.0),
+        };
+        let huge = Method::Sinusoid {
+            amplitude: 1e300,
+            omega: Some(1.0),
+            multiplier: None,
+            period: None,
+        };
+        for (m, key) in [
+            (&nan, "compensator.multiplier"),
+            (&huge, "compensator.amplitude"),
+        ] {
+            let msg = ControlMsg::SetMethod {
+                loop_id: 1,
+                method: m.clone(),
+            };
+            let err = e.apply(&msg).unwrap_err();
+            assert!(err.starts_with(key), "{err}");
+        }
+        assert_eq!(e.counters().control_applied, 0);
+        // A configuration that got past validation anyway: the tick still publishes nothing bad.
+        let mut c = cfg(1);
+        c.loops[0].compensator = nan;
+        let mut e = Engine::new(&c);
+        let mut logged = 0;
+        for k in 0..5 {
+            e.ingest(0, &sample(1, k, 50.0));
+            let cmd = e.decide(k + 1)[0];
+            assert_eq!(cmd.quality, Quality::BadOutput as u8, "{cmd:?}");
+            assert_eq!((cmd.fk, cmd.u), (0.0, 50.0));
+            logged += e
+                .events()
+                .iter()
+                .filter(|ev| ev.kind == EventKind::BadOutput)
+                .count();
+        }
+        assert_eq!(logged, 1, "logged, rate-limited");
+        let mut st = Vec::new();
+        e.status_into(&mut st);
+        assert_eq!(st[0].counters.bad_output, 5);
+        assert_eq!(st[0].quality_counts.bad_output, 5);
+    }
+
+    #[test]
+    fn a_rejected_sample_is_logged_with_its_own_seq_and_is_no_gap() {
+        let mut e = Engine::new(&cfg(1));
+        e.ingest(0, &sample(1, 19, 50.0));
+        e.decide(1);
+        e.ingest(0, &sample(1, 20, f64::NAN));
+        e.decide(2);
+        let ev = e.events()[0];
+        assert_eq!((ev.kind, ev.seq), (EventKind::BadInput, 20));
+        e.ingest(0, &sample(1, 21, 50.0));
+        assert_eq!(e.decide(3)[0].quality, Quality::Good as u8);
+        assert!(e.events().is_empty(), "{:?}", e.events());
+        e.ingest(0, &sample(1, 25, 50.0));
+        e.decide(4);
+        let ev = e.events()[0];
+        assert_eq!((ev.kind, ev.seq, ev.count), (EventKind::SeqGap, 25, 3));
+    }
+
+    #[test]
+    fn a_flood_of_unknown_loop_ids_gives_one_summary_event() {
+        let mut e = Engine::new(&cfg(1));
+        for id in 100..1100 {
+            e.ingest(0, &sample(id, 0, 50.0));
+        }
+        e.decide(1);
+        let unknown: Vec<_> = e
+            .events()
+            .iter()
+            .filter(|ev| ev.kind == EventKind::UnknownLoop)
+            .collect();
+        assert_eq!(unknown.len(), 1);
+        assert_eq!((unknown[0].count, unknown[0].loop_id), (1000, 1099));
+        // Within the interval: counted, not logged again; after it, the rest in one line.
+        let unknown = |e: &Engine| -> Vec<LoopEvent> {
+            e.events()
+                .iter()
+                .filter(|ev| ev.kind == EventKind::UnknownLoop)
+                .copied()
+                .collect()
+        };
+        e.ingest(0, &sample(7, 0, 50.0));
+        e.decide(2);
+        assert!(unknown(&e).is_empty());
+        e.decide(3);
+        assert!(unknown(&e).is_empty());
+        e.decide(11_000_000_000);
+        assert_eq!(unknown(&e).len(), 1);
+        assert_eq!((unknown(&e)[0].count, unknown(&e)[0].loop_id), (1, 7));
+        e.decide(22_000_000_000);
+        assert!(unknown(&e).is_empty(), "nothing new, nothing logged");
+        assert_eq!(e.counters().unknown_loop, 1001);
+    }
+
+    #[test]
+    fn two_publishers_of_a_loop_pass_through_until_one_remains() {
+        let mut e = Engine::new(&cfg(1));
+        let window = e.publisher_window();
+        let mut t = 0;
+        let mut tick = |e: &mut Engine, pid: u32, seq: u64, op: f64| {
+            t += 1;
+            e.ingest_from(0, pid, &sample(1, seq, op));
+            e.decide(t)[0]
+        };
+        assert_eq!(tick(&mut e, 100, 0, 50.0).quality, Quality::Good as u8);
+        assert_eq!(tick(&mut e, 100, 1, 50.0).quality, Quality::Good as u8);
+        // A second plant with its own seqs; the first one goes on.
+        tick(&mut e, 200, 500, 60.0);
+        let c = tick(&mut e, 100, 2, 50.0);
+        assert_eq!(
+            (c.quality, c.fk, c.u),
+            (Quality::MultiplePublishers as u8, 0.0, 50.0)
+        );
+        let ev = e.events()[0];
+        assert_eq!(
+            (ev.kind, ev.pids),
+            (EventKind::MultiplePublishers, [200, 100])
+        );
+        for k in 0..30 {
+            let c = tick(&mut e, 200, 501 + k, 60.0);
+            assert_eq!(
+                (c.quality, c.fk, c.u),
+                (Quality::MultiplePublishers as u8, 0.0, 60.0)
+            );
+            let c = tick(&mut e, 100, 3 + k, 50.0);
+            assert_eq!(
+                (c.quality, c.fk, c.u),
+                (Quality::MultiplePublishers as u8, 0.0, 50.0)
+            );
+        }
+        // Only plant 200 from now on: pass-through for the window, then compensation.
+        let mut good_after = None;
+        for k in 0..3 * window {
+            let c = tick(&mut e, 200, 600 + k, 60.0);
+            if c.quality == Quality::Good as u8 {
+                good_after.get_or_insert(k);
+            } else {
+                assert!(good_after.is_none(), "flapping at {k}");
+                assert_eq!((c.quality, c.fk), (Quality::MultiplePublishers as u8, 0.0));
+            }
+        }
+        assert_eq!(good_after, Some(window));
+        let mut st = Vec::new();
+        e.status_into(&mut st);
+        assert_eq!(st[0].multiple_publishers, 1, "one episode");
+        assert_eq!(st[0].sender_pid, 200);
+        // Plant 200's first sample looked like a restart (a gap of 498); after the episode its
+        // seqs start afresh: no gap from 500 to 600 + window, nothing backwards.
+        assert_eq!(st[0].counters.seq_missed, 498);
+        assert_eq!(st[0].counters.seq_backwards, 0);
+    }
+
+    #[test]
+    fn a_restarted_publisher_is_not_a_second_one() {
+        let mut e = Engine::new(&cfg(1));
+        for k in 0..5 {
+            e.ingest_from(0, 100, &sample(1, 10 + k, 50.0));
+            e.decide(k + 1);
+        }
+        // Restart: new PID, seq from 0 (backwards once), never the old PID again.
+        e.ingest_from(0, 300, &sample(1, 0, 50.0));
+        assert_eq!(e.decide(10)[0].quality, Quality::BadInput as u8);
+        for k in 1..40 {
+            e.ingest_from(0, 300, &sample(1, k, 50.0));
+            assert_eq!(e.decide(10 + k)[0].quality, Quality::Good as u8, "{k}");
+        }
+        let mut st = Vec::new();
+        e.status_into(&mut st);
+        assert_eq!(st[0].multiple_publishers, 0);
     }
 
     #[test]

@@ -347,7 +347,7 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
             let stale = r
                 .loops
                 .iter()
-                .filter(|l| l.quality == crate::loop_core::Quality::StaleInput)
+                .filter(|l| l.quality == Some(crate::loop_core::Quality::StaleInput))
                 .count();
             info!(
                 ticks = r.tick.ticks,

@@ -247,7 +247,9 @@ pub fn run(setup: TickSetup) {
         }
 
         // ---- read ----
-        match ipc::drain(&ports.op_sub, |_, i, s| engine.ingest(i, s)) {
+        match ipc::drain(&ports.op_sub, |h, i, s| {
+            engine.ingest_from(i, h.sender_pid, s)
+        }) {
             Ok(st) => {
                 t.counters.batches += st.batches;
                 t.counters.bad_version_batches += st.bad_version;
@@ -305,7 +307,34 @@ pub fn run(setup: TickSetup) {
                 EventKind::SeqGap => info!(
                     loop_id = ev.loop_id,
                     seq = ev.seq,
+                    missed = ev.count,
                     "OP samples missed (seq gap)"
+                ),
+                EventKind::BadOutput => error!(
+                    loop_id = ev.loop_id,
+                    seq = ev.seq,
+                    op = ev.op,
+                    quality = "bad_output",
+                    "compensator gave a non-finite or out-of-span f_k or u: passing OP through"
+                ),
+                EventKind::MultiplePublishers => warn!(
+                    loop_id = ev.loop_id,
+                    seq = ev.seq,
+                    sender_pid = ev.pids[0],
+                    other_sender_pid = ev.pids[1],
+                    quality = "multiple_publishers",
+                    "OP of this loop comes from more than one process: passing OP through until one remains"
+                ),
+                EventKind::SinglePublisher => info!(
+                    loop_id = ev.loop_id,
+                    seq = ev.seq,
+                    sender_pid = ev.pids[0],
+                    "one OP publisher again: compensating"
+                ),
+                EventKind::UnknownLoop => warn!(
+                    loop_id = ev.loop_id,
+                    samples = ev.count,
+                    "OP samples for loop ids this daemon does not serve (newest id shown), ignored"
                 ),
             }
         }

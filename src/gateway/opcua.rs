@@ -48,13 +48,16 @@ pub const NAMESPACE_URI: &str = "urn:stictiond:gateway";
 /// The OPC UA status code shown in `Quality` for a quality code.
 ///
 /// good → Good; stale_input → UncertainLastUsableValue; bypass → UncertainSubstituteValue;
-/// bad_input → Bad; no_command → BadNoCommunication.
+/// bad_input → Bad; no_command → BadNoCommunication; bad_output → BadInternalError;
+/// multiple_publishers → BadConfigurationError.
 pub fn status_of(quality: u8) -> StatusCode {
     match quality {
         0 => StatusCode::Good,
         1 => StatusCode::UncertainLastUsableValue,
         3 => StatusCode::UncertainSubstituteValue,
         QUALITY_NO_COMMAND => StatusCode::BadNoCommunication,
+        5 => StatusCode::BadInternalError,
+        6 => StatusCode::BadConfigurationError,
         _ => StatusCode::Bad,
     }
 }
@@ -69,6 +72,10 @@ pub fn quality_of_status(s: StatusCode) -> u8 {
         3
     } else if s == StatusCode::BadNoCommunication {
         QUALITY_NO_COMMAND
+    } else if s == StatusCode::BadInternalError {
+        5
+    } else if s == StatusCode::BadConfigurationError {
+        6
     } else {
         2
     }
@@ -463,8 +470,17 @@ mod tests {
         assert!(status_of(2).is_bad());
         assert!(status_of(QUALITY_NO_COMMAND).is_bad());
         assert!(status_of(200).is_bad());
-        for q in [0, 1, 2, 3, QUALITY_NO_COMMAND] {
+        for q in [0, 1, 2, 3, QUALITY_NO_COMMAND, 5, 6] {
             assert_eq!(quality_of_status(status_of(q)), q);
+        }
+        for q in crate::loop_core::Quality::ALL {
+            let code = q as u8;
+            assert_eq!(quality_of_status(status_of(code)), code, "{}", q.name());
+            assert_eq!(
+                status_of(code).is_good(),
+                q == crate::loop_core::Quality::Good
+            );
+            assert_eq!(crate::gateway::state::quality_name(code), q.name());
         }
         assert_eq!(method_name(method_code::SINUSOID), "sinusoid");
     }

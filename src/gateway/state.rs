@@ -10,8 +10,9 @@ use std::sync::mpsc::{Receiver, SyncSender};
 use std::sync::Mutex;
 
 /// Quality shown by the gateway when no command from the daemon answers this gateway's OP within
-/// `gateway.command_timeout_ms` (daemon dead, not started, or not serving the loop). Wire values
-/// 0–3 are [`crate::loop_core::Quality`].
+/// `gateway.command_timeout_ms` (daemon dead, not started, not serving the loop, or not
+/// commanding it because it never had a usable OP). The other values are the wire codes of
+/// [`crate::loop_core::Quality`] (0–3, 5, 6), which never uses 4.
 pub const QUALITY_NO_COMMAND: u8 = 4;
 
 /// Name of a quality code as shown to people (`no_command` for [`QUALITY_NO_COMMAND`]).
@@ -67,7 +68,7 @@ pub struct View {
     pub u: f64,
     /// Compensation term (0 without a usable command).
     pub fk: f64,
-    /// Quality code: 0–3 as on the wire, [`QUALITY_NO_COMMAND`] without a usable command.
+    /// Quality code: as on the wire, [`QUALITY_NO_COMMAND`] without a usable command.
     pub quality: u8,
     /// Method code of the daemon's loop ([`crate::ipc::method_code`]).
     pub method: u8,
