@@ -106,7 +106,7 @@ fn no_command_is_offered_for_a_loop_that_never_had_an_op() {
     assert!(
         cmds.iter().all(|c| c.u.is_finite() && c.u >= 30.0),
         "no command for loop 1 from before its first finite OP: {:?}",
-        cmds.iter().find(|c| !(c.u >= 30.0))
+        cmds.iter().find(|c| !c.u.is_finite() || c.u < 30.0)
     );
     let s = rig.status(&dcfg).unwrap();
     assert_eq!(s["loops"][1]["quality"], serde_json::Value::Null);

@@ -306,7 +306,7 @@ fn daemon_engine_tick_does_not_allocate() {
             }
             for (pos, s) in batch[..n].iter().enumerate() {
                 // Loop 100 has a second publisher for 40 of every 1000 ticks.
-                let pid = if s.loop_id == 100 && t % 1000 < 40 && t % 2 == 0 {
+                let pid = if s.loop_id == 100 && t % 1000 < 40 && t.is_multiple_of(2) {
                     2000
                 } else {
                     1000
