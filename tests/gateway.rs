@@ -555,7 +555,8 @@ fn hostile_modbus_requests_get_exceptions_and_the_daemon_stays_safe() {
         &dcfg,
         Duration::from_secs(5),
         "the bad samples counted",
-        |s| loop0(s)["counters"]["samples"].as_u64() >= Some(1),
+        // The good OP before the bad ones and the one after them.
+        |s| loop0(s)["counters"]["samples"].as_u64() >= Some(2),
     );
     let c = &loop0(&s)["counters"];
     assert_eq!(c["non_finite"], 3, "NaN, +Inf, -Inf counted as bad input");

@@ -232,6 +232,10 @@ def cmd_hostile(args):
     }.items():
         got[name] = raw_request(args.port, **frame).hex() or "closed"
         check(got[name] == "closed", f"{name}: the connection must be closed, got {got[name]}")
+    # A good OP first: the daemon commands nothing for a loop that never had a usable OP.
+    c.write_registers(base + OP, f32_regs(50.0, order))
+    b = wait_answer(c, base, order, read_block(c, base, order)["op_seq"])
+    check(b is not None and b["quality"] == "good", f"first good OP: {b}")
     # NaN and infinities as OP: accepted and forwarded; the daemon answers bad_input, safely.
     nan_answers = []
     for x in [math.nan, math.inf, -math.inf, 1e30]:
