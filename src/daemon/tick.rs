@@ -258,7 +258,7 @@ pub fn run(setup: TickSetup) {
         // ---- read ----
         match ipc::drain(&ports.op_sub, |h, i, s| {
             phase.batch(h.sent_ns);
-            engine.ingest(i, s)
+            engine.ingest_from(i, h.sender_pid, s)
         }) {
             Ok(st) => {
                 t.counters.batches += st.batches;
@@ -540,6 +540,24 @@ fn log_summary(kind: EventKind, n: usize, ids: &FirstIds<'_>) {
             "OP seq went backwards on {n} loops: {ids} (publisher restart?)"
         ),
         EventKind::SeqGap => info!(loops = n, "OP samples missed (seq gap) on {n} loops: {ids}"),
+        EventKind::BadOutput => error!(
+            loops = n,
+            quality = "bad_output",
+            "bad output on {n} loops: {ids}: compensator gave a non-finite or out-of-span f_k or u: passing OP through"
+        ),
+        EventKind::MultiplePublishers => warn!(
+            loops = n,
+            quality = "multiple_publishers",
+            "OP from more than one process on {n} loops: {ids}: passing OP through until one remains"
+        ),
+        EventKind::SinglePublisher => info!(
+            loops = n,
+            "one OP publisher again on {n} loops: {ids}: compensating"
+        ),
+        EventKind::UnknownLoop => warn!(
+            loops = n,
+            "OP samples for loop ids this daemon does not serve: {ids}, ignored"
+        ),
     }
 }
 
@@ -572,7 +590,34 @@ fn log_event(ev: &LoopEvent) {
         EventKind::SeqGap => info!(
             loop_id = ev.loop_id,
             seq = ev.seq,
+            missed = ev.count,
             "OP samples missed (seq gap)"
+        ),
+        EventKind::BadOutput => error!(
+            loop_id = ev.loop_id,
+            seq = ev.seq,
+            op = ev.op,
+            quality = "bad_output",
+            "compensator gave a non-finite or out-of-span f_k or u: passing OP through"
+        ),
+        EventKind::MultiplePublishers => warn!(
+            loop_id = ev.loop_id,
+            seq = ev.seq,
+            sender_pid = ev.pids[0],
+            other_sender_pid = ev.pids[1],
+            quality = "multiple_publishers",
+            "OP of this loop comes from more than one process: passing OP through until one remains"
+        ),
+        EventKind::SinglePublisher => info!(
+            loop_id = ev.loop_id,
+            seq = ev.seq,
+            sender_pid = ev.pids[0],
+            "one OP publisher again: compensating"
+        ),
+        EventKind::UnknownLoop => warn!(
+            loop_id = ev.loop_id,
+            samples = ev.count,
+            "OP samples for loop ids this daemon does not serve (newest id shown), ignored"
         ),
     }
 }
@@ -777,6 +822,8 @@ mod tests {
             kind,
             seq: 1,
             op: 50.0,
+            count: 0,
+            pids: [0; 2],
         })
         .collect()
     }
