@@ -856,3 +856,108 @@ fn gateway_config_errors_exit_78_naming_the_key_and_a_busy_port_says_which() {
         "{err}"
     );
 }
+
+/// Starts `stictiond-gateway run` with its stderr a pipe, reads it until "gateway ready" (at most
+/// 20 s), then closes the read end: from then on every log write fails (EPIPE).
+fn start_gateway_then_close_stderr(cfg: &GwConfig) -> Proc {
+    use std::io::Read;
+    let (mut reader, writer) = std::io::pipe().unwrap();
+    let child = Command::new(bin("stictiond-gateway"))
+        .args(["run", "--config", cfg.path.to_str().unwrap()])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(writer)
+        .env_remove("NOTIFY_SOCKET")
+        .env_remove("RUST_LOG")
+        .spawn()
+        .unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut text = Vec::new();
+        let mut buf = [0u8; 4096];
+        while !String::from_utf8_lossy(&text).contains("gateway ready") {
+            match reader.read(&mut buf) {
+                Ok(0) | Err(_) => break,
+                Ok(k) => text.extend_from_slice(&buf[..k]),
+            }
+        }
+        // `reader` is dropped here: nobody reads the gateway's stderr any more.
+        let _ = tx.send(String::from_utf8_lossy(&text).into_owned());
+    });
+    let mut p = Proc {
+        child: Some(child),
+        stderr_path: PathBuf::from("/nonexistent/gateway-stderr-is-a-pipe"),
+    };
+    let text = rx
+        .recv_timeout(Duration::from_secs(20))
+        .expect("gateway not ready within 20 s");
+    assert!(
+        text.contains("gateway ready") && p.is_running(),
+        "gateway did not start:\n{text}"
+    );
+    p
+}
+
+#[test]
+fn a_closed_log_pipe_leaves_both_servers_serving() {
+    let rig = Rig::new("gwlog");
+    let dcfg = rig.daemon_config("d.toml", EVENT, &one_loop(SINUS));
+    let mut daemon = rig.start_daemon(&dcfg);
+    let gcfg = gateway_config(
+        &rig,
+        "g.toml",
+        "[modbus]\nlisten = \"@MODBUS@\"\nmax_connections = 16\n\
+         [opcua]\nenabled = true\nlisten = \"@OPCUA@\"\npki_dir = \"@PKI@\"\n\
+         [[opcua.user]]\nuser = \"operator\"\npassword = \"s3cret-pw\"\n",
+        "[[loop]]\nid = 1\nname = \"FIC101\"\n",
+    );
+    let mut gw = start_gateway_then_close_stderr(&gcfg);
+    let url = format!("opc.tcp://127.0.0.1:{}/", gcfg.opcua);
+
+    // Refused OPC UA logins (each logs a warning), then the right password still works.
+    let auth = client(
+        "opcua_client.py",
+        &[
+            "auth", "--url", &url, "--tag", "FIC101", "--user", "operator", "--password",
+            "s3cret-pw",
+        ],
+    );
+    assert_eq!(auth["right_password"], "accepted");
+    assert!(gw.is_running(), "the gateway died after refused logins");
+
+    // 16 Modbus connections held open, a 17th refused (a warning), the 16 closed again.
+    let addr = format!("127.0.0.1:{}", gcfg.modbus);
+    let held: Vec<std::net::TcpStream> = (0..16)
+        .map(|_| std::net::TcpStream::connect(&addr).unwrap())
+        .collect();
+    let mut extra = std::net::TcpStream::connect(&addr).unwrap();
+    extra
+        .set_read_timeout(Some(Duration::from_secs(5)))
+        .unwrap();
+    let mut byte = [0u8; 1];
+    assert!(
+        matches!(std::io::Read::read(&mut extra, &mut byte), Ok(0)),
+        "the 17th connection is closed at once"
+    );
+    drop(extra);
+    drop(held);
+    assert!(gw.is_running(), "the gateway died after a refused connection");
+
+    // Both servers still serve a well-behaved client end to end.
+    let v = client(
+        "modbus_client.py",
+        &["roundtrip", "--port", &port(gcfg.modbus), "--count", "5"],
+    );
+    assert_eq!(v["samples"].as_array().unwrap().len(), 5);
+    let v = client(
+        "opcua_client.py",
+        &[
+            "roundtrip", "--url", &url, "--tag", "FIC101", "--user", "operator", "--password",
+            "s3cret-pw", "--count", "3",
+        ],
+    );
+    assert_eq!(v["answers"].as_array().unwrap().len(), 3);
+    assert!(daemon.is_running());
+    gw.signal(libc::SIGTERM);
+    assert_eq!(gw.wait_exit(Duration::from_secs(10)), Some(0));
+}
