@@ -73,7 +73,8 @@ where
 /// The `main` of `stictiond` and `stictiond-gateway`: SIGPIPE back to its default for the tools
 /// (so `stictiond status | head` ends quietly), but not for a `long_running` command (the daemon,
 /// the gateway), which keeps Rust's default (ignored) so a closed log pipe never kills it; then
-/// `dispatch`, with a failure printed as `NAME: message` and its exit code.
+/// `dispatch`, with a failure printed as `NAME: message` and its exit code. The log lines still
+/// queued are written before the process exits (for at most [`crate::logging::FLUSH_TIMEOUT`]).
 pub fn main_of(
     name: &str,
     long_running: bool,
@@ -83,10 +84,12 @@ pub fn main_of(
         // SAFETY: setting a signal disposition at start-up, before the command starts any thread.
         unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     }
-    match dispatch() {
+    let code = match dispatch() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(f) => f.report(name),
-    }
+    };
+    crate::logging::flush(crate::logging::FLUSH_TIMEOUT);
+    code
 }
 
 /// Why a command of one of the binaries failed: the message printed after the binary's name, and
@@ -108,9 +111,11 @@ impl Failure {
         }
     }
 
-    /// Prints `NAME: message` to stderr and returns the exit code.
+    /// Prints `NAME: message` to stderr and returns the exit code. Never panics: once logging is
+    /// set up (a daemon, the gateway), the line goes through its queue like any log line, else
+    /// straight to stderr with errors ignored.
     pub fn report(&self, name: &str) -> std::process::ExitCode {
-        eprintln!("{name}: {}", self.message);
+        crate::logging::enqueue(format!("{name}: {}\n", self.message).as_bytes());
         std::process::ExitCode::from(self.code)
     }
 }

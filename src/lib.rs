@@ -19,6 +19,7 @@ pub mod demo;
 pub mod diagnosis;
 pub mod gateway;
 pub mod ipc;
+pub mod logging;
 pub mod loop_core;
 pub mod paper;
 pub mod plant;

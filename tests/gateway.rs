@@ -918,7 +918,14 @@ fn a_closed_log_pipe_leaves_both_servers_serving() {
     let auth = client(
         "opcua_client.py",
         &[
-            "auth", "--url", &url, "--tag", "FIC101", "--user", "operator", "--password",
+            "auth",
+            "--url",
+            &url,
+            "--tag",
+            "FIC101",
+            "--user",
+            "operator",
+            "--password",
             "s3cret-pw",
         ],
     );
@@ -941,7 +948,10 @@ fn a_closed_log_pipe_leaves_both_servers_serving() {
     );
     drop(extra);
     drop(held);
-    assert!(gw.is_running(), "the gateway died after a refused connection");
+    assert!(
+        gw.is_running(),
+        "the gateway died after a refused connection"
+    );
 
     // Both servers still serve a well-behaved client end to end.
     let v = client(
@@ -952,8 +962,17 @@ fn a_closed_log_pipe_leaves_both_servers_serving() {
     let v = client(
         "opcua_client.py",
         &[
-            "roundtrip", "--url", &url, "--tag", "FIC101", "--user", "operator", "--password",
-            "s3cret-pw", "--count", "3",
+            "roundtrip",
+            "--url",
+            &url,
+            "--tag",
+            "FIC101",
+            "--user",
+            "operator",
+            "--password",
+            "s3cret-pw",
+            "--count",
+            "3",
         ],
     );
     assert_eq!(v["answers"].as_array().unwrap().len(), 3);

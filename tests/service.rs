@@ -626,7 +626,7 @@ fn main_thread_sleeps_until_a_signal_and_housekeeping_keeps_off_the_tick_cpu() {
     };
     assert_eq!(parse_cpu_list(&cpu_list("tick")), [tick_cpu], "{after:?}");
     if cpus.len() > 1 {
-        for name in ["stictiond", "control"] {
+        for name in ["stictiond", "control", "log"] {
             let list = cpu_list(name);
             assert!(
                 !parse_cpu_list(&list).contains(&tick_cpu),

@@ -285,10 +285,12 @@ fn default_sigpipe() {
 fn main() -> ExitCode {
     default_sigpipe();
     let cli = Cli::parse();
-    match run(cli) {
+    let code = match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(f) => f.report("plantsim"),
-    }
+    };
+    stictiond::logging::flush(stictiond::logging::FLUSH_TIMEOUT);
+    code
 }
 
 fn run(cli: Cli) -> Result<(), Failure> {
@@ -512,7 +514,7 @@ fn hil(
     format: Format,
 ) -> Result<(), Failure> {
     let cfg: SimConfig = config::load(path)?;
-    stictiond::daemon::init_logging("info");
+    stictiond::logging::init("info", None);
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     {
         let stop = std::sync::Arc::clone(&stop);

@@ -74,6 +74,7 @@ pub fn status_report(shared: &Mutex<Shared>, info: &StaticInfo) -> StatusReport 
         engine: s.engine,
         realtime: info.realtime.clone(),
         resident_bytes: super::rt::resident_bytes(),
+        log_lines_dropped: crate::logging::dropped_lines(),
         loops: s.loops.clone(),
     }
 }
@@ -322,7 +323,7 @@ pub fn format_status(v: &serde_json::Value) -> String {
     let t = &v["tick"];
     let _ = writeln!(
         s,
-        "stictiond {} pid {}  tick {} ms ({})  uptime {:.0} s  ticks {}  overruns {} (missed periods {})  rss {}",
+        "stictiond {} pid {}  tick {} ms ({})  uptime {:.0} s  ticks {}  overruns {} (missed periods {})  rss {}  log lines dropped {}",
         v["version"].as_str().unwrap_or("?"),
         txt(&v["pid"]),
         num(&v["tick_period_ms"], 3),
@@ -332,6 +333,7 @@ pub fn format_status(v: &serde_json::Value) -> String {
         txt(&t["overruns"]),
         txt(&t["missed_periods"]),
         v["resident_bytes"].as_u64().map(|b| format!("{:.1} MiB", b as f64 / 1048576.0)).unwrap_or_else(|| "-".into()),
+        txt(&v["log_lines_dropped"]),
     );
     let _ = writeln!(
         s,

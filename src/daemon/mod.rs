@@ -135,31 +135,6 @@ impl Drop for WakeOnDrop {
     }
 }
 
-/// Sets up `tracing` for the daemon: `RUST_LOG` overrides `level`; no ANSI colour unless stderr is a
-/// terminal (journald gets plain text).
-///
-/// Without `RUST_LOG`, a plain level filter is used: the same filtering for a level, without
-/// building an `EnvFilter` (whose directive parser and regex code would otherwise run, and stay
-/// resident, in every daemon).
-pub fn init_logging(level: &str) {
-    use std::io::IsTerminal;
-    use tracing_subscriber::filter::{EnvFilter, LevelFilter};
-    let builder = tracing_subscriber::fmt()
-        .with_ansi(std::io::stderr().is_terminal())
-        .with_writer(std::io::stderr)
-        .with_target(false);
-    let from_env = std::env::var_os(EnvFilter::DEFAULT_ENV).is_some_and(|v| !v.is_empty());
-    let plain = level.parse::<LevelFilter>().ok().filter(|_| !from_env);
-    let _ = match plain {
-        Some(l) => builder.with_max_level(l).try_init(),
-        None => builder
-            .with_env_filter(
-                EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(level)),
-            )
-            .try_init(),
-    };
-}
-
 /// The IPC channel a daemon configuration names.
 pub fn channel_of(cfg: &DaemonConfig) -> Result<Channel, crate::ipc::IpcError> {
     Channel::with_root(
@@ -172,7 +147,7 @@ pub fn channel_of(cfg: &DaemonConfig) -> Result<Channel, crate::ipc::IpcError> {
 /// Runs the daemon with the configuration at `path` until SIGTERM/SIGINT.
 pub fn run(path: &Path) -> Result<(), DaemonError> {
     let cfg: DaemonConfig = config::load(path)?;
-    init_logging(&cfg.log.level);
+    crate::logging::init(&cfg.log.level, None);
     let channel = channel_of(&cfg)?;
     let term = Arc::new(AtomicBool::new(false));
     let hup = Arc::new(AtomicBool::new(false));
@@ -247,7 +222,11 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
         }
     };
 
-    // Housekeeping off the tick's CPU; the control thread started below inherits it.
+    // Housekeeping off the tick's CPU; the control thread started below inherits it. The log
+    // writer thread already runs: moved on its own.
+    if let Some(tid) = crate::logging::writer_tid() {
+        let _ = rt::avoid_cpu_for(tid, cfg.realtime.cpu);
+    }
     match rt::avoid_cpu(cfg.realtime.cpu) {
         rt::RtOutcome::Applied => info!(
             tick_cpu = cfg.realtime.cpu,
@@ -357,6 +336,7 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
                 exec_p99_us = r.exec.p99_ns as f64 / 1e3,
                 loops = r.loops.len(),
                 stale,
+                log_lines_dropped = r.log_lines_dropped,
                 "tick statistics"
             );
         }

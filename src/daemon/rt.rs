@@ -97,6 +97,12 @@ pub fn set_affinity(cpu: Option<usize>) -> RtOutcome {
 /// Threads the caller starts afterwards inherit it. Skipped without a `cpu`, or when `cpu` is the
 /// only CPU the thread may use, or not one it may use at all.
 pub fn avoid_cpu(cpu: Option<usize>) -> RtOutcome {
+    avoid_cpu_for(0, cpu)
+}
+
+/// [`avoid_cpu`] for the thread `tid` of this process (0: the calling thread), e.g. the log
+/// writer, which starts before the daemon knows its configuration's CPU.
+pub fn avoid_cpu_for(tid: libc::pid_t, cpu: Option<usize>) -> RtOutcome {
     let Some(cpu) = cpu else {
         return RtOutcome::Skipped;
     };
@@ -107,7 +113,7 @@ pub fn avoid_cpu(cpu: Option<usize>) -> RtOutcome {
     unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
         let size = std::mem::size_of::<libc::cpu_set_t>();
-        if libc::sched_getaffinity(0, size, &mut set) != 0 {
+        if libc::sched_getaffinity(tid, size, &mut set) != 0 {
             return RtOutcome::Refused(errno_text());
         }
         // Not a CPU this thread may use (then the tick could not be pinned there either): nothing
@@ -119,7 +125,7 @@ pub fn avoid_cpu(cpu: Option<usize>) -> RtOutcome {
         if libc::CPU_COUNT(&set) == 0 {
             return RtOutcome::Skipped;
         }
-        if libc::sched_setaffinity(0, size, &set) == 0 {
+        if libc::sched_setaffinity(tid, size, &set) == 0 {
             RtOutcome::Applied
         } else {
             RtOutcome::Refused(errno_text())

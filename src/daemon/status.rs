@@ -232,6 +232,8 @@ pub struct StatusReport {
     pub realtime: Vec<String>,
     /// Resident memory, bytes.
     pub resident_bytes: Option<u64>,
+    /// Log lines lost since start because stderr could not take them (see [`crate::logging`]).
+    pub log_lines_dropped: u64,
     /// Loops.
     pub loops: Vec<LoopStatus>,
 }

@@ -46,23 +46,11 @@ pub enum GatewayError {
     Startup(String),
 }
 
-/// Sets up `tracing` like the daemon does, with the OPC UA library's own chatter kept to warnings.
-fn init_logging(level: &str) {
-    use std::io::IsTerminal;
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(format!("{level},opcua=warn")));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_ansi(std::io::stderr().is_terminal())
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .try_init();
-}
-
 /// Runs the gateway with the configuration at `path` until SIGTERM/SIGINT.
 pub fn run(path: &Path) -> Result<(), GatewayError> {
     let cfg: GatewayConfig = config::load(path)?;
-    init_logging(&cfg.log.level);
+    // The OPC UA library's own chatter kept to warnings.
+    crate::logging::init(&cfg.log.level, Some("opcua=warn"));
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .thread_name("gateway-io")
@@ -193,6 +181,7 @@ fn log_summary(st: &state::State, m: &modbus::ModbusStats, o: &opcua::OpcUaStats
         modbus_dropped = r(&m.dropped),
         opcua_writes = r(&o.writes),
         opcua_rejected = r(&o.rejected),
+        log_lines_dropped = crate::logging::dropped_lines(),
         "gateway summary"
     );
 }
