@@ -61,6 +61,11 @@ static QUEUE: OnceLock<SyncSender<Vec<u8>>> = OnceLock::new();
 /// Linux thread id of the writer thread (0 until it runs).
 static WRITER_TID: std::sync::atomic::AtomicI32 = std::sync::atomic::AtomicI32::new(0);
 
+thread_local! {
+    /// True on the writer thread.
+    static ON_WRITER: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
 /// Log lines lost since start because stderr could not take them (queue full or write failed).
 pub fn dropped_lines() -> u64 {
     COUNTS.dropped.load(Ordering::Relaxed)
@@ -77,6 +82,13 @@ pub fn writer_tid() -> Option<libc::pid_t> {
 /// Hands `line` to the writer, or drops and counts it: never blocks, never fails. Before
 /// [`init`], `line` is written to stderr directly (errors ignored).
 pub fn enqueue(line: &[u8]) {
+    // The writer's own line (its drop report) is written at once, not queued behind a full queue.
+    if ON_WRITER.get() {
+        if std::io::stderr().write_all(line).is_err() {
+            COUNTS.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+        return;
+    }
     match QUEUE.get() {
         Some(q) => enqueue_to(q, line.to_vec(), &COUNTS),
         None => {
@@ -221,6 +233,7 @@ pub fn init(level: &str, extra: Option<&str>) {
         .spawn(move || {
             // SAFETY: gettid(2) has no preconditions.
             WRITER_TID.store(unsafe { libc::gettid() }, Ordering::Relaxed);
+            ON_WRITER.set(true);
             writer_loop(rx, std::io::stderr(), &COUNTS, |n| {
                 tracing::warn!(
                     dropped = n,
