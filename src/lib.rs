@@ -20,6 +20,7 @@ pub mod diagnosis;
 pub mod gateway;
 pub mod guard;
 pub mod ipc;
+pub mod logging;
 pub mod loop_core;
 pub mod paper;
 pub mod plant;
