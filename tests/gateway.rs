@@ -36,7 +36,7 @@ fn python() -> String {
             let base = std::env::var("STICTIOND_TEST_PYTHON").unwrap_or_else(|_| "python3".into());
             let has_clients = |py: &str| {
                 Command::new(py)
-                    .args(["-c", "import pymodbus, asyncua"])
+                    .args(["-c", "import pymodbus, asyncua, cryptography"])
                     .status()
                     .is_ok_and(|s| s.success())
             };
@@ -74,7 +74,7 @@ fn python() -> String {
 
 fn python_clients_installed() {
     let ok = Command::new(python())
-        .args(["-c", "import pymodbus, asyncua"])
+        .args(["-c", "import pymodbus, asyncua, cryptography"])
         .status()
         .is_ok_and(|s| s.success());
     assert!(
@@ -299,18 +299,18 @@ fn pymodbus_round_trips_the_documented_map_in_both_word_orders() {
 }
 
 #[test]
-fn asyncua_round_trips_the_loop_object_anonymously_and_with_a_password() {
+fn asyncua_round_trips_the_loop_object_anonymously_over_none_when_asked_for() {
     let rig = Rig::new("gwua");
     let dcfg = rig.daemon_config("d.toml", EVENT, &one_loop(SINUS));
-    let daemon = rig.start_daemon(&dcfg);
+    let _daemon = rig.start_daemon(&dcfg);
 
     let gcfg = gateway_config(
         &rig,
         "anon.toml",
-        "[modbus]\nlisten = \"@MODBUS@\"\n[opcua]\nenabled = true\nlisten = \"@OPCUA@\"\nanonymous = true\npki_dir = \"@PKI@\"\n",
+        "[modbus]\nlisten = \"@MODBUS@\"\n[opcua]\nenabled = true\nlisten = \"@OPCUA@\"\nanonymous = true\npki_dir = \"@PKI@\"\nsecurity_policies = [\"None\"]\n",
         "[[loop]]\nid = 1\nname = \"FIC101\"\n",
     );
-    let gw = start_gateway(&rig, &gcfg);
+    let _gw = start_gateway(&rig, &gcfg);
     let url = format!("opc.tcp://127.0.0.1:{}/", gcfg.opcua);
     let v = client(
         "opcua_client.py",
@@ -325,57 +325,428 @@ fn asyncua_round_trips_the_loop_object_anonymously_and_with_a_password() {
         ],
     );
     assert_eq!(v["answers"].as_array().unwrap().len(), 10);
-    drop(gw);
-    // A fresh daemon for the second gateway, whose seqs start again at 1.
-    drop(daemon);
-    let _daemon = rig.start_daemon(&dcfg);
-
-    let gcfg = gateway_config(
-        &rig,
-        "users.toml",
-        "[modbus]\nenabled = false\n[opcua]\nenabled = true\nlisten = \"@OPCUA@\"\npki_dir = \"@PKI@\"\n\
-         [[opcua.user]]\nuser = \"operator\"\npassword = \"s3cret-pw\"\n",
-        "[[loop]]\nid = 1\nname = \"FIC101\"\n",
-    );
-    let _gw = start_gateway(&rig, &gcfg);
-    let url = format!("opc.tcp://127.0.0.1:{}/", gcfg.opcua);
-    let auth = client(
-        "opcua_client.py",
-        &[
-            "auth",
-            "--url",
-            &url,
-            "--tag",
-            "FIC101",
-            "--user",
-            "operator",
-            "--password",
-            "s3cret-pw",
-        ],
-    );
-    assert_eq!(auth["right_password"], "accepted");
-    client(
-        "opcua_client.py",
-        &[
-            "roundtrip",
-            "--url",
-            &url,
-            "--tag",
-            "FIC101",
-            "--user",
-            "operator",
-            "--password",
-            "s3cret-pw",
-            "--count",
-            "3",
-        ],
-    );
     rig.wait_status(
         &dcfg,
         Duration::from_secs(5),
         "the NaN write counted",
         |s| loop0(s)["counters"]["non_finite"] == 1,
     );
+}
+
+/// The argon2 hash of `password`, from `stictiond-gateway hash-password` reading stdin.
+fn hash_of(password: &str) -> String {
+    use std::io::Write;
+    let mut child = Command::new(bin("stictiond-gateway"))
+        .arg("hash-password")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(format!("{password}\n").as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let h = String::from_utf8(out.stdout).unwrap().trim().to_string();
+    assert!(h.starts_with("$argon2id$") && !h.contains(password), "{h}");
+    h
+}
+
+/// A client application certificate made by asyncua: (cert.der, key.pem).
+fn client_cert(rig: &Rig, name: &str) -> (String, String) {
+    let cert = rig
+        .path(&format!("{name}.der"))
+        .to_str()
+        .unwrap()
+        .to_string();
+    let key = rig
+        .path(&format!("{name}.pem"))
+        .to_str()
+        .unwrap()
+        .to_string();
+    client(
+        "opcua_client.py",
+        &["gencert", "--cert", &cert, "--key", &key, "--name", name],
+    );
+    (cert, key)
+}
+
+/// `stictiond-gateway pki ARGS --config CFG`; its stdout.
+fn pki(cfg: &GwConfig, args: &[&str]) -> String {
+    let mut a = vec!["pki"];
+    a.extend_from_slice(args);
+    a.extend_from_slice(&["--config", cfg.path.to_str().unwrap()]);
+    let out = run(bin("stictiond-gateway"), &a);
+    assert!(
+        out.status.success(),
+        "pki {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn der_files(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.ends_with(".der"))
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// OPC UA with the shipped security settings: two users (hashes), the three policies.
+fn secure_opcua(rig: &Rig, name: &str, extra: &str, loops: &str) -> GwConfig {
+    gateway_config(
+        rig,
+        name,
+        &format!(
+            "[modbus]\nenabled = false\n[opcua]\nenabled = true\nlisten = \"@OPCUA@\"\npki_dir = \"@PKI@\"\n{extra}\n\
+             [[opcua.user]]\nuser = \"operator\"\npassword_hash = \"{}\"\n\
+             [[opcua.user]]\nuser = \"dcs\"\npassword_hash = \"{}\"\n",
+            hash_of("s3cret-pw"),
+            hash_of("dcs-pw-123")
+        ),
+        loops,
+    )
+}
+
+/// The security arguments of opcua_client.py.
+fn sec<'a>(policy: &'a str, mode: &'a str, cert: &'a (String, String)) -> Vec<&'a str> {
+    vec![
+        "--policy", policy, "--mode", mode, "--cert", &cert.0, "--key", &cert.1,
+    ]
+}
+
+#[test]
+fn opcua_offers_sign_and_encrypt_and_trusts_only_certificates_an_operator_trusted() {
+    let rig = Rig::new("gwsec");
+    let dcfg = rig.daemon_config("d.toml", EVENT, &one_loop(SINUS));
+    let _daemon = rig.start_daemon(&dcfg);
+    let gcfg = secure_opcua(&rig, "g.toml", "", "[[loop]]\nid = 1\nname = \"FIC101\"\n");
+    let gw = start_gateway(&rig, &gcfg);
+    let url = format!("opc.tcp://127.0.0.1:{}/", gcfg.opcua);
+
+    // Endpoints: Sign and SignAndEncrypt for the three policies, no None; user names on each.
+    let eps = client("opcua_client.py", &["endpoints", "--url", &url]);
+    let mut got: Vec<(String, String)> = eps["endpoints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| {
+            assert_eq!(e["tokens"], serde_json::json!(["UserName"]), "{e}");
+            (
+                e["policy"].as_str().unwrap().to_string(),
+                e["mode"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    got.sort();
+    let mut want: Vec<(String, String)> = Vec::new();
+    for p in [
+        "Aes128_Sha256_RsaOaep",
+        "Aes256_Sha256_RsaPss",
+        "Basic256Sha256",
+    ] {
+        for m in ["Sign", "SignAndEncrypt"] {
+            want.push((p.into(), m.into()));
+        }
+    }
+    assert_eq!(got, want, "{eps}");
+    // The server certificate was created at first start, with the application URI and host names.
+    assert!(rig.path("pki/own/cert.der").is_file());
+    assert_eq!(
+        eps["san_uris"],
+        serde_json::json!(["urn:stictiond:gateway:server"])
+    );
+    assert!(
+        eps["san_dns"]
+            .as_array()
+            .unwrap()
+            .contains(&"localhost".into()),
+        "{eps}"
+    );
+    assert!(
+        eps["san_ips"]
+            .as_array()
+            .unwrap()
+            .contains(&"127.0.0.1".into()),
+        "{eps}"
+    );
+
+    // An unknown client certificate is refused and kept in rejected/.
+    let dcs = client_cert(&rig, "dcs-client");
+    let b256 = sec("Basic256Sha256", "SignAndEncrypt", &dcs);
+    let mut a = vec![
+        "refused",
+        "--url",
+        &url,
+        "--user",
+        "operator",
+        "--password",
+        "s3cret-pw",
+    ];
+    a.extend(&b256);
+    let r = client("opcua_client.py", &a);
+    assert_ne!(r["errors"][0], "accepted");
+    let rejected = der_files(&rig.path("pki/rejected"));
+    assert_eq!(rejected.len(), 1, "{rejected:?}");
+    assert!(der_files(&rig.path("pki/trusted")).is_empty());
+    let list = pki(&gcfg, &["list"]);
+    assert!(
+        list.starts_with("rejected") && list.contains("dcs-client"),
+        "{list}"
+    );
+
+    // The operator trusts it: the same client opens a session and writes OP, over each policy.
+    let shown = pki(&gcfg, &["trust", "dcs-client"]);
+    assert!(shown.starts_with("trusted"), "{shown}");
+    assert_eq!(der_files(&rig.path("pki/trusted")).len(), 1);
+    let mut a = vec![
+        "roundtrip",
+        "--url",
+        &url,
+        "--tag",
+        "FIC101",
+        "--user",
+        "operator",
+        "--password",
+        "s3cret-pw",
+        "--count",
+        "3",
+    ];
+    a.extend(&b256);
+    let v = client("opcua_client.py", &a);
+    assert_eq!(v["answers"].as_array().unwrap().len(), 3);
+    for (policy, mode) in [
+        ("Aes128Sha256RsaOaep", "SignAndEncrypt"),
+        ("Aes256Sha256RsaPss", "Sign"),
+    ] {
+        let mut a = vec![
+            "auth",
+            "--url",
+            &url,
+            "--tag",
+            "FIC101",
+            "--user",
+            "dcs",
+            "--password",
+            "dcs-pw-123",
+        ];
+        let s = sec(policy, mode, &dcs);
+        a.extend(&s);
+        let v = client("opcua_client.py", &a);
+        assert_eq!(v["right_password"], "accepted", "{policy} {mode}: {v}");
+    }
+    // Rejected again: refused again.
+    pki(&gcfg, &["reject", &rejected[0][..12]]);
+    let mut a = vec![
+        "refused",
+        "--url",
+        &url,
+        "--user",
+        "operator",
+        "--password",
+        "s3cret-pw",
+    ];
+    a.extend(&b256);
+    client("opcua_client.py", &a);
+
+    // Every write and every refusal is one audit line; no password anywhere.
+    let log = gw.stderr();
+    assert!(
+        !log.contains("s3cret-pw") && !log.contains("dcs-pw-123"),
+        "{log}"
+    );
+    let writes: Vec<&str> = log
+        .lines()
+        .filter(|l| l.contains("OPC UA write accepted"))
+        .collect();
+    assert!(writes.len() >= 3, "{log}");
+    for w in &writes {
+        assert!(
+            w.contains("protocol=\"opcua\"") || w.contains("protocol=opcua"),
+            "{w}"
+        );
+        assert!(
+            w.contains("user=operator") && w.contains("loop=FIC101"),
+            "{w}"
+        );
+        assert!(w.contains("old=") && w.contains("new="), "{w}");
+    }
+    assert!(
+        log.lines()
+            .any(|l| l.contains("login_refused") && l.contains("wrong user name or password")),
+        "{log}"
+    );
+    assert!(log.contains("OPC UA session activated"), "{log}");
+}
+
+#[test]
+fn a_password_over_none_is_refused_even_with_none_switched_on() {
+    let rig = Rig::new("gwnone");
+    let dcfg = rig.daemon_config("d.toml", EVENT, &one_loop(SINUS));
+    let _daemon = rig.start_daemon(&dcfg);
+    let gcfg = secure_opcua(
+        &rig,
+        "g.toml",
+        "security_policies = [\"None\", \"Basic256Sha256\"]\n",
+        "[[loop]]\nid = 1\nname = \"FIC101\"\n",
+    );
+    let gw = start_gateway(&rig, &gcfg);
+    let url = format!("opc.tcp://127.0.0.1:{}/", gcfg.opcua);
+    let eps = client("opcua_client.py", &["endpoints", "--url", &url]);
+    let none: Vec<&Value> = eps["endpoints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["policy"] == "None")
+        .collect();
+    assert_eq!(none.len(), 1, "one None endpoint: {eps}");
+    assert_eq!(
+        none[0]["tokens"],
+        serde_json::json!([]),
+        "no user names over None: {eps}"
+    );
+    // asyncua sends the password anyway (in clear, with no policy id) ...
+    client(
+        "opcua_client.py",
+        &[
+            "refused",
+            "--url",
+            &url,
+            "--user",
+            "operator",
+            "--password",
+            "s3cret-pw",
+        ],
+    );
+    // ... and a hand-made client with the policy id the server would expect for None.
+    client(
+        "opcua_client.py",
+        &[
+            "refused",
+            "--url",
+            &url,
+            "--user",
+            "operator",
+            "--password",
+            "s3cret-pw",
+            "--craft",
+        ],
+    );
+    let log = gw.stderr();
+    assert!(
+        log.lines().any(|l| l.contains("login_refused")
+            && l.contains("user name over a None endpoint")
+            && l.contains("user=operator")),
+        "{log}"
+    );
+    assert!(!log.contains("s3cret-pw"), "{log}");
+    assert!(!log.contains("OPC UA session activated"), "{log}");
+}
+
+#[test]
+fn fifty_wrong_passwords_lock_that_client_out_while_the_dcs_keeps_working() {
+    let rig = Rig::new("gwlock");
+    let dcfg = rig.daemon_config("d.toml", EVENT, &one_loop(SINUS));
+    let _daemon = rig.start_daemon(&dcfg);
+    let gcfg = secure_opcua(
+        &rig,
+        "g.toml",
+        "login_max_failures = 5\nlogin_lockout_s = 600\n",
+        "[[loop]]\nid = 1\nname = \"FIC101\"\n",
+    );
+    let gw = start_gateway(&rig, &gcfg);
+    let url = format!("opc.tcp://127.0.0.1:{}/", gcfg.opcua);
+    let dcs = client_cert(&rig, "dcs");
+    let intruder = client_cert(&rig, "intruder");
+    for c in [&dcs, &intruder] {
+        pki(&gcfg, &["add", &c.0]);
+    }
+    let dcs_sec = sec("Basic256Sha256", "SignAndEncrypt", &dcs);
+    let mut a = vec![
+        "hold",
+        "--url",
+        &url,
+        "--tag",
+        "FIC101",
+        "--user",
+        "dcs",
+        "--password",
+        "dcs-pw-123",
+        "--seconds",
+        "12",
+    ];
+    a.extend(&dcs_sec);
+    let mut dcs_client = Background::start(&rig, "opcua_client.py", &a);
+    // A log-injection attempt first: a user name with a newline and ESC.
+    let forged = "x\n2026-12-17T00:00:00Z ERROR FORGED-LINE \u{1b}[31m";
+    let in_sec = sec("Basic256Sha256", "SignAndEncrypt", &intruder);
+    let mut a = vec![
+        "refused",
+        "--url",
+        &url,
+        "--user",
+        forged,
+        "--password",
+        "nope",
+    ];
+    a.extend(&in_sec);
+    client("opcua_client.py", &a);
+    // 50 wrong passwords for the operator, then the right one: refused (locked out).
+    let mut a = vec![
+        "bruteforce",
+        "--url",
+        &url,
+        "--tag",
+        "FIC101",
+        "--user",
+        "operator",
+        "--password",
+        "s3cret-pw",
+        "--count",
+        "50",
+    ];
+    a.extend(&in_sec);
+    let v = client("opcua_client.py", &a);
+    assert_eq!(v["right_after"], "BadUserAccessDenied", "{v}");
+    assert!(
+        dcs_client.wait(),
+        "the DCS was disturbed: {}",
+        dcs_client.output()
+    );
+    let out = dcs_client.output();
+    assert!(out.contains("\"ok\": true"), "{out}");
+    let log = gw.stderr();
+    assert!(
+        !log.lines().any(|l| l.starts_with("2026-12-17T00:00:00Z")
+            || l.contains("ERROR FORGED-LINE") && !l.contains("\\n")),
+        "a forged line: {log}"
+    );
+    assert!(!log.contains('\u{1b}'), "ESC in the log");
+    let refused = log
+        .lines()
+        .filter(|l| l.contains("login_refused") && l.contains("user=operator"))
+        .count();
+    assert!(refused >= 51, "{refused} refusals logged:\n{log}");
+    assert!(
+        log.lines()
+            .any(|l| l.contains("locked out") && l.contains("user=operator")),
+        "{log}"
+    );
+    assert!(!log.contains("s3cret-pw"), "{log}");
 }
 
 #[test]
@@ -608,6 +979,90 @@ fn a_flood_of_requests_leaves_other_clients_served() {
     );
 }
 
+#[test]
+fn modbus_serves_only_the_allowlist_refuses_writes_to_read_only_loops_and_closes_trickled_frames() {
+    let rig = Rig::new("gwacl");
+    let dcfg = rig.daemon_config("d.toml", EVENT, &one_loop(SINUS));
+    let _daemon = rig.start_daemon(&dcfg);
+    let gcfg = gateway_config(
+        &rig,
+        "g.toml",
+        "[modbus]\nlisten = \"@MODBUS@\"\nallow = [\"127.0.0.1/32\"]\nframe_timeout_s = 1\nidle_timeout_s = 60\n",
+        "[[loop]]\nid = 1\n\n[[loop]]\nid = 7\nread_only = true\n",
+    );
+    let gw = start_gateway(&rig, &gcfg);
+    let p = port(gcfg.modbus);
+    // 127.0.0.2 (loopback, not on the allowlist): closed, never answered.
+    let r = client(
+        "modbus_client.py",
+        &[
+            "refused",
+            "--port",
+            &p,
+            "--source",
+            "127.0.0.2",
+            "--count",
+            "3",
+        ],
+    );
+    assert_eq!(r["answers"], 0);
+    // A read-only loop: exception 02 on write, no sample.
+    client(
+        "modbus_client.py",
+        &["readonly", "--port", &p, "--base", "32"],
+    );
+    // While 3 sockets trickle a frame of length 0xFFFF, the DCS keeps reading and writing.
+    let mut dcs = Background::start(
+        &rig,
+        "modbus_client.py",
+        &["dcs", "--port", &p, "--seconds", "6"],
+    );
+    let t = client(
+        "modbus_client.py",
+        &[
+            "trickle",
+            "--port",
+            &p,
+            "--connections",
+            "3",
+            "--seconds",
+            "8",
+        ],
+    );
+    for c in t["closed_after_s"].as_array().unwrap() {
+        let s = c.as_f64().unwrap();
+        assert!(s < 8.0, "closed after {s} s: {t}");
+    }
+    assert!(dcs.wait(), "the DCS was disturbed: {}", dcs.output());
+    let log = gw.stderr();
+    let refusals = log
+        .lines()
+        .filter(|l| l.contains("connection_refused") && l.contains("peer=127.0.0.2"))
+        .count();
+    assert_eq!(refusals, 3, "one audit line per refused connection:\n{log}");
+    assert!(
+        log.lines().any(|l| l.contains("Modbus write accepted")
+            && l.contains("peer=127.0.0.1:")
+            && l.contains("loop=LOOP1")
+            && l.contains("var=\"OP\"")
+            && l.contains("old=")
+            && l.contains("new=")),
+        "{log}"
+    );
+    assert!(
+        !log.lines()
+            .any(|l| l.contains("Modbus write accepted") && l.contains("loop=LOOP7")),
+        "{log}"
+    );
+    assert_eq!(
+        log.lines()
+            .filter(|l| l.contains("frame not complete within"))
+            .count(),
+        3,
+        "{log}"
+    );
+}
+
 /// `plantsim run` of config/paper.toml with `hil` and extra keys replaced, as a file in the rig.
 fn plant_over_gateway(rig: &Rig, name: &str, hil: &str) -> PathBuf {
     let text = std::fs::read_to_string(root().join("config/paper.toml")).unwrap();
@@ -724,12 +1179,15 @@ fn the_whole_chain_over_opcua_in_lock_step() {
     let gcfg = gateway_config(
         &rig,
         "g.toml",
-        "[modbus]\nenabled = false\n[opcua]\nenabled = true\nlisten = \"@OPCUA@\"\npki_dir = \"@PKI@\"\n\
-         [[opcua.user]]\nuser = \"plant\"\npassword = \"pw-plant\"\n",
+        &format!(
+            "[modbus]\nenabled = false\n[opcua]\nenabled = true\nlisten = \"@OPCUA@\"\npki_dir = \"@PKI@\"\n\
+             [[opcua.user]]\nuser = \"plant\"\npassword_hash = \"{}\"\n",
+            hash_of("pw-plant-1")
+        ),
         "[[loop]]\nid = 1\nname = \"NONE\"\n[[loop]]\nid = 2\nname = \"KNOCK\"\n\
          [[loop]]\nid = 3\nname = \"SLOW\"\n[[loop]]\nid = 4\nname = \"FAST\"\n",
     );
-    let _gw = start_gateway(&rig, &gcfg);
+    let gw = start_gateway(&rig, &gcfg);
     let pcfg = plant_over_gateway(
         &rig,
         "p.toml",
@@ -737,12 +1195,29 @@ fn the_whole_chain_over_opcua_in_lock_step() {
             "mode = \"lockstep\"\nloops = 4\nlockstep_timeout_ms = 5000\ntransport = \"opcua\"\n\
              [gateway]\nopcua_endpoint = \"opc.tcp://127.0.0.1:{}/\"\n\
              opcua_objects = [\"NONE\", \"KNOCK\", \"SLOW\", \"FAST\"]\n\
-             opcua_user = \"plant\"\nopcua_password = \"pw-plant\"\n",
-            gcfg.opcua
+             opcua_user = \"plant\"\nopcua_password = \"pw-plant-1\"\n\
+             opcua_security_policy = \"Aes256_Sha256_RsaPss\"\nopcua_security_mode = \"SignAndEncrypt\"\n\
+             opcua_pki_dir = \"{}\"\n",
+            gcfg.opcua,
+            rig.path("pki-plant").display()
         ),
     );
+    // The plant's certificate is not trusted yet: refused, and it lands in rejected/ ...
+    let first = run(
+        bin("plantsim"),
+        &["run", "--config", pcfg.to_str().unwrap(), "--samples", "1"],
+    );
+    assert!(!first.status.success());
+    assert_eq!(der_files(&rig.path("pki/rejected")).len(), 1);
+    // ... until the operator trusts it.
+    pki(&gcfg, &["trust", "plantsim"]);
     let csv = rig.path("ua.csv");
     let summary = run_plant(&pcfg, &csv, "700");
+    assert!(
+        gw.stderr().contains("mode=SignAndEncrypt"),
+        "{}",
+        gw.stderr()
+    );
     for l in summary["loops"].as_array().unwrap() {
         let c = &l[1];
         assert_eq!(
@@ -794,6 +1269,93 @@ fn the_whole_chain_over_opcua_in_lock_step() {
             h[col::K]
         );
     }
+}
+
+#[test]
+fn no_clear_text_passwords_check_config_hides_hashes_and_warns_about_open_secret_files() {
+    use std::os::unix::fs::PermissionsExt;
+    let rig = Rig::new("gwsecret");
+    let base = "[modbus]\nenabled = false\n[opcua]\nenabled = true\nlisten = \"@OPCUA@\"\npki_dir = \"@PKI@\"\n";
+    // A clear-text password is refused, naming the key, without echoing it.
+    let clear = gateway_config(
+        &rig,
+        "clear.toml",
+        &format!("{base}[[opcua.user]]\nuser = \"dcs\"\npassword = \"Sup3r-Secret\"\n"),
+        "[[loop]]\nid = 1\n",
+    );
+    for cmd in [
+        vec!["check-config", clear.path.to_str().unwrap()],
+        vec!["run", "--config", clear.path.to_str().unwrap()],
+    ] {
+        let out = run(bin("stictiond-gateway"), &cmd);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(78), "{cmd:?}: {err}");
+        assert!(
+            err.contains("opcua.user[0].password") && err.contains("password_hash"),
+            "{err}"
+        );
+        assert!(
+            !err.contains("Sup3r-Secret")
+                && !String::from_utf8_lossy(&out.stdout).contains("Sup3r-Secret")
+        );
+    }
+    // A hash file readable by others: valid, with a warning naming the key; the hash never printed.
+    let hash = hash_of("dcs-pw-123");
+    let file = rig.path("opcua-dcs.hash");
+    std::fs::write(&file, format!("{hash}\n")).unwrap();
+    std::fs::set_permissions(&file, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let cfg = gateway_config(
+        &rig,
+        "file.toml",
+        &format!(
+            "{base}[[opcua.user]]\nuser = \"dcs\"\npassword_hash_file = \"{}\"\n\
+             [[opcua.user]]\nuser = \"op\"\npassword_hash = \"{hash}\"\n",
+            file.display()
+        ),
+        "[[loop]]\nid = 1\n",
+    );
+    std::fs::set_permissions(&cfg.path, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let out = run(
+        bin("stictiond-gateway"),
+        &["check-config", cfg.path.to_str().unwrap()],
+    );
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("warning: opcua.user[0].password_hash_file") && stderr.contains("644"),
+        "{stderr}"
+    );
+    assert!(
+        !stdout.contains(&hash) && !stderr.contains(&hash),
+        "{stdout}"
+    );
+    assert!(stdout.contains("not shown"), "{stdout}");
+    std::fs::set_permissions(&file, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let out = run(
+        bin("stictiond-gateway"),
+        &["check-config", cfg.path.to_str().unwrap()],
+    );
+    assert!(out.status.success());
+    assert!(
+        !String::from_utf8_lossy(&out.stderr).contains("warning"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // A hash file that is not a hash: exit 78 naming the key.
+    std::fs::write(&file, "dcs-pw-123\n").unwrap();
+    let out = run(
+        bin("stictiond-gateway"),
+        &["check-config", cfg.path.to_str().unwrap()],
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(78), "{err}");
+    assert!(
+        err.contains("opcua.user[0].password_hash_file") && !err.contains("dcs-pw-123"),
+        "{err}"
+    );
 }
 
 #[test]

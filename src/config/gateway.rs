@@ -86,6 +86,24 @@ pub struct ModbusConfig {
     /// A connection that sends nothing for this long is closed, s.
     #[serde(default = "default_idle_timeout_s")]
     pub idle_timeout_s: f64,
+    /// Clients allowed to connect: addresses (`10.0.0.5`) and CIDR ranges (`10.0.0.0/24`); any
+    /// other peer is closed on accept. Empty: nobody.
+    #[serde(default = "default_allow")]
+    pub allow: Vec<String>,
+    /// Most simultaneous connections from one address.
+    #[serde(default = "default_max_connections_per_address")]
+    pub max_connections_per_address: usize,
+    /// A request frame must be complete this long after its first byte, s (a trickled frame is
+    /// closed even though bytes keep coming).
+    #[serde(default = "default_frame_timeout_s")]
+    pub frame_timeout_s: f64,
+    /// Addresses and CIDR ranges of the DCS: they may use the last `dcs_reserved_connections`
+    /// connection slots, which other allowed clients cannot take.
+    #[serde(default)]
+    pub dcs: Vec<String>,
+    /// Connection slots (of `max_connections`) only `dcs` addresses may use.
+    #[serde(default)]
+    pub dcs_reserved_connections: usize,
 }
 
 fn yes() -> bool {
@@ -100,6 +118,15 @@ fn default_max_connections() -> usize {
 fn default_idle_timeout_s() -> f64 {
     60.0
 }
+fn default_allow() -> Vec<String> {
+    vec!["127.0.0.1".into(), "::1".into()]
+}
+fn default_max_connections_per_address() -> usize {
+    4
+}
+fn default_frame_timeout_s() -> f64 {
+    2.0
+}
 
 impl Default for ModbusConfig {
     fn default() -> Self {
@@ -109,18 +136,44 @@ impl Default for ModbusConfig {
             word_order: WordOrder::default(),
             max_connections: default_max_connections(),
             idle_timeout_s: default_idle_timeout_s(),
+            allow: default_allow(),
+            max_connections_per_address: default_max_connections_per_address(),
+            frame_timeout_s: default_frame_timeout_s(),
+            dcs: Vec::new(),
+            dcs_reserved_connections: 0,
         }
     }
 }
 
-/// One OPC UA user (user name and password).
+/// One OPC UA user: a user name and the argon2 hash of its password (never the password).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct OpcUaUser {
     /// User name.
     pub user: String,
-    /// Password (keep the file readable by the service user only).
-    pub password: String,
+    /// The password's hash (PHC string `$argon2id$…`, from `stictiond-gateway hash-password`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub password_hash: Option<String>,
+    /// A file holding the hash instead (relative: in `$CREDENTIALS_DIRECTORY`, systemd's
+    /// `LoadCredential=`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub password_hash_file: Option<String>,
+    /// Refused: a clear-text password. Only here to name the key in the error.
+    #[serde(default, skip_serializing)]
+    pub password: Option<String>,
+}
+
+impl OpcUaUser {
+    /// Where `password_hash_file` is: as written if absolute, else in `$CREDENTIALS_DIRECTORY`
+    /// (or the working directory without one).
+    pub fn hash_file_path(&self) -> Option<std::path::PathBuf> {
+        let f = self.password_hash_file.as_deref()?;
+        let p = std::path::Path::new(f);
+        Some(match std::env::var_os("CREDENTIALS_DIRECTORY") {
+            Some(dir) if p.is_relative() => std::path::Path::new(&dir).join(p),
+            _ => p.to_path_buf(),
+        })
+    }
 }
 
 /// `[opcua]`: the OPC UA server the DCS talks to.
@@ -146,6 +199,27 @@ pub struct OpcUaConfig {
     /// Most simultaneous sessions.
     #[serde(default = "default_max_sessions")]
     pub max_sessions: usize,
+    /// Security policies offered, each with Sign and SignAndEncrypt endpoints. `"None"` (no
+    /// security at all, never with a user name) only if listed here by name.
+    #[serde(default = "default_security_policies")]
+    pub security_policies: Vec<String>,
+    /// Host names and addresses put into the server certificate besides the listen address,
+    /// `localhost` and this machine's name (the names clients use to reach the gateway).
+    #[serde(default)]
+    pub host_names: Vec<String>,
+    /// Validity of a server certificate created at first start or by `pki renew`, days.
+    #[serde(default = "default_certificate_days")]
+    pub certificate_days: u32,
+    /// Failed logins from one client before it is locked out.
+    #[serde(default = "default_login_max_failures")]
+    pub login_max_failures: u32,
+    /// How long a locked-out client is refused, s.
+    #[serde(default = "default_login_lockout_s")]
+    pub login_lockout_s: f64,
+    /// A session the client stops using expires after this long (the longest timeout a client
+    /// may ask for), s.
+    #[serde(default = "default_session_timeout_s")]
+    pub session_timeout_s: f64,
 }
 
 fn default_opcua_listen() -> String {
@@ -157,6 +231,27 @@ fn default_pki_dir() -> String {
 fn default_max_sessions() -> usize {
     16
 }
+/// The security policies offered by default (each with Sign and SignAndEncrypt).
+pub const SECURITY_POLICIES: [&str; 3] = [
+    "Basic256Sha256",
+    "Aes128_Sha256_RsaOaep",
+    "Aes256_Sha256_RsaPss",
+];
+fn default_security_policies() -> Vec<String> {
+    SECURITY_POLICIES.iter().map(|s| s.to_string()).collect()
+}
+fn default_certificate_days() -> u32 {
+    730
+}
+fn default_login_max_failures() -> u32 {
+    5
+}
+fn default_login_lockout_s() -> f64 {
+    60.0
+}
+fn default_session_timeout_s() -> f64 {
+    60.0
+}
 
 impl Default for OpcUaConfig {
     fn default() -> Self {
@@ -167,6 +262,12 @@ impl Default for OpcUaConfig {
             users: Vec::new(),
             pki_dir: default_pki_dir(),
             max_sessions: default_max_sessions(),
+            security_policies: default_security_policies(),
+            host_names: Vec::new(),
+            certificate_days: default_certificate_days(),
+            login_max_failures: default_login_max_failures(),
+            login_lockout_s: default_login_lockout_s(),
+            session_timeout_s: default_session_timeout_s(),
         }
     }
 }
@@ -183,6 +284,10 @@ pub struct GatewayLoop {
     /// First holding register of this loop's block of 32 (default: 32 × its position in the list).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub modbus_base: Option<u16>,
+    /// Monitoring only: OP, SP and PV cannot be written (Modbus: exception 02, OPC UA: not
+    /// writable).
+    #[serde(default)]
+    pub read_only: bool,
 }
 
 impl GatewayLoop {
@@ -270,8 +375,109 @@ impl Validate for GatewayConfig {
             "modbus.idle_timeout_s",
             || format!("must be between 0.1 and 86400 s, got {}", m.idle_timeout_s),
         )?;
+        for (list, name) in [(&m.allow, "modbus.allow"), (&m.dcs, "modbus.dcs")] {
+            for (i, a) in list.iter().enumerate() {
+                crate::gateway::access::AddrRule::parse(a)
+                    .map_err(|r| (format!("{name}[{i}]"), r))?;
+            }
+        }
+        check(
+            m.max_connections_per_address >= 1
+                && m.max_connections_per_address <= m.max_connections,
+            "modbus.max_connections_per_address",
+            || {
+                format!(
+                    "must be between 1 and modbus.max_connections ({}), got {}",
+                    m.max_connections, m.max_connections_per_address
+                )
+            },
+        )?;
+        check(
+            m.dcs_reserved_connections < m.max_connections,
+            "modbus.dcs_reserved_connections",
+            || {
+                format!(
+                    "must be less than modbus.max_connections ({}), got {}",
+                    m.max_connections, m.dcs_reserved_connections
+                )
+            },
+        )?;
+        check(
+            m.dcs_reserved_connections == 0 || !m.dcs.is_empty(),
+            "modbus.dcs",
+            || "modbus.dcs_reserved_connections > 0 needs the DCS addresses in modbus.dcs".into(),
+        )?;
+        check(
+            m.frame_timeout_s.is_finite() && m.frame_timeout_s >= 0.1 && m.frame_timeout_s <= 60.0,
+            "modbus.frame_timeout_s",
+            || format!("must be between 0.1 and 60 s, got {}", m.frame_timeout_s),
+        )?;
         let o = &self.opcua;
         let opcua_addr = parse_listen(&o.listen, "opcua.listen")?;
+        check(
+            !o.security_policies.is_empty(),
+            "opcua.security_policies",
+            || "must name at least one policy".into(),
+        )?;
+        let mut seen = std::collections::HashSet::new();
+        for (i, p) in o.security_policies.iter().enumerate() {
+            check(
+                SECURITY_POLICIES.contains(&p.as_str()) || p == "None",
+                &format!("opcua.security_policies[{i}]"),
+                || {
+                    format!(
+                        "must be one of {}, None; got {p:?}",
+                        SECURITY_POLICIES.join(", ")
+                    )
+                },
+            )?;
+            check(
+                seen.insert(p.as_str()),
+                &format!("opcua.security_policies[{i}]"),
+                || format!("{p:?} listed twice"),
+            )?;
+        }
+        if o.enabled && !o.users.is_empty() {
+            check(
+                o.security_policies.iter().any(|p| p != "None"),
+                "opcua.security_policies",
+                || "users log in only over a secure policy: list one besides None".into(),
+            )?;
+        }
+        for (i, h) in o.host_names.iter().enumerate() {
+            check(
+                !h.is_empty()
+                    && h.len() <= 253
+                    && h.chars()
+                        .all(|c| c.is_ascii_alphanumeric() || ".-:".contains(c)),
+                &format!("opcua.host_names[{i}]"),
+                || format!("must be a host name or IP address, got {h:?}"),
+            )?;
+        }
+        check(
+            (1..=7300).contains(&o.certificate_days),
+            "opcua.certificate_days",
+            || format!("must be between 1 and 7300, got {}", o.certificate_days),
+        )?;
+        check(
+            (1..=1000).contains(&o.login_max_failures),
+            "opcua.login_max_failures",
+            || format!("must be between 1 and 1000, got {}", o.login_max_failures),
+        )?;
+        check(
+            o.login_lockout_s.is_finite()
+                && o.login_lockout_s >= 0.0
+                && o.login_lockout_s <= 86400.0,
+            "opcua.login_lockout_s",
+            || format!("must be between 0 and 86400 s, got {}", o.login_lockout_s),
+        )?;
+        check(
+            o.session_timeout_s.is_finite()
+                && o.session_timeout_s >= 1.0
+                && o.session_timeout_s <= 3600.0,
+            "opcua.session_timeout_s",
+            || format!("must be between 1 and 3600 s, got {}", o.session_timeout_s),
+        )?;
         if o.enabled {
             check(o.anonymous || !o.users.is_empty(), "opcua.user", || {
                 "with opcua.anonymous = false at least one [[opcua.user]] is needed".into()
@@ -293,9 +499,24 @@ impl Validate for GatewayConfig {
             check(names.insert(u.user.as_str()), &key("user"), || {
                 format!("duplicate user {:?}", u.user)
             })?;
-            check(!u.password.is_empty(), &key("password"), || {
-                "must not be empty".into()
+            check(u.password.is_none(), &key("password"), || {
+                "clear-text passwords are not accepted: store password_hash (from \
+                 `stictiond-gateway hash-password`) or password_hash_file"
+                    .into()
             })?;
+            check(
+                u.password_hash.is_some() != u.password_hash_file.is_some(),
+                &key("password_hash"),
+                || "give exactly one of password_hash and password_hash_file".into(),
+            )?;
+            if let Some(h) = &u.password_hash {
+                crate::gateway::access::check_hash(h).map_err(|r| (key("password_hash"), r))?;
+            }
+            if let Some(f) = &u.password_hash_file {
+                check(!f.is_empty(), &key("password_hash_file"), || {
+                    "must not be empty".into()
+                })?;
+            }
         }
         check(!o.pki_dir.is_empty(), "opcua.pki_dir", || {
             "must not be empty".into()
@@ -408,6 +629,17 @@ pub struct HilGatewayConfig {
     /// OPC UA password.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub opcua_password: Option<String>,
+    /// Security policy of the endpoint to use (`Basic256Sha256`, `Aes128_Sha256_RsaOaep`,
+    /// `Aes256_Sha256_RsaPss`, or `None`).
+    #[serde(default = "default_client_policy")]
+    pub opcua_security_policy: String,
+    /// Message security mode: `SignAndEncrypt`, `Sign` or `None` (with policy None).
+    #[serde(default = "default_client_mode")]
+    pub opcua_security_mode: String,
+    /// The plant's own OPC UA certificate and key (created at first connection; the gateway must
+    /// trust `own/cert.der`: `stictiond-gateway pki trust`).
+    #[serde(default = "default_client_pki_dir")]
+    pub opcua_pki_dir: String,
     /// Timeout of one request to the gateway, ms.
     #[serde(default = "default_request_timeout_ms")]
     pub request_timeout_ms: u64,
@@ -422,6 +654,15 @@ fn default_opcua_endpoint() -> String {
 fn default_request_timeout_ms() -> u64 {
     1000
 }
+fn default_client_policy() -> String {
+    "Basic256Sha256".into()
+}
+fn default_client_mode() -> String {
+    "SignAndEncrypt".into()
+}
+fn default_client_pki_dir() -> String {
+    "pki-plantsim".into()
+}
 
 impl Default for HilGatewayConfig {
     fn default() -> Self {
@@ -434,6 +675,9 @@ impl Default for HilGatewayConfig {
             opcua_objects: Vec::new(),
             opcua_user: None,
             opcua_password: None,
+            opcua_security_policy: default_client_policy(),
+            opcua_security_mode: default_client_mode(),
+            opcua_pki_dir: default_client_pki_dir(),
             request_timeout_ms: default_request_timeout_ms(),
         }
     }
@@ -489,6 +733,32 @@ pub fn validate_hil_gateway(
                 g.opcua_user.is_some() == g.opcua_password.is_some(),
                 "hil.gateway.opcua_password",
                 || "opcua_user and opcua_password go together".into(),
+            )?;
+            let policy = g.opcua_security_policy.as_str();
+            check(
+                SECURITY_POLICIES.contains(&policy) || policy == "None",
+                "hil.gateway.opcua_security_policy",
+                || {
+                    format!(
+                        "must be one of {}, None; got {policy:?}",
+                        SECURITY_POLICIES.join(", ")
+                    )
+                },
+            )?;
+            let mode = g.opcua_security_mode.as_str();
+            check(
+                if policy == "None" {
+                    mode == "None"
+                } else {
+                    mode == "Sign" || mode == "SignAndEncrypt"
+                },
+                "hil.gateway.opcua_security_mode",
+                || format!("must be SignAndEncrypt or Sign (None with policy None), got {mode:?}"),
+            )?;
+            check(
+                !g.opcua_pki_dir.is_empty(),
+                "hil.gateway.opcua_pki_dir",
+                || "must not be empty".into(),
             )?;
         }
     }

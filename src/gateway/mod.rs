@@ -18,9 +18,11 @@
 //! tokio (two worker threads) runs both servers; two plain threads own the iceoryx2 ports
 //! ([`bridge`]). The register map and the OPC UA address space are in `docs/gateway.md`.
 
+pub mod access;
 pub mod bridge;
 pub mod modbus;
 pub mod opcua;
+pub mod pki;
 pub mod state;
 
 use crate::config::{self, ConfigError, GatewayConfig};
@@ -49,8 +51,9 @@ pub enum GatewayError {
 /// Sets up `tracing` like the daemon does, with the OPC UA library's own chatter kept to warnings.
 fn init_logging(level: &str) {
     use std::io::IsTerminal;
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(format!("{level},opcua=warn")));
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        tracing_subscriber::EnvFilter::new(format!("{level},opcua=warn,stictiond::audit=info"))
+    });
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_ansi(std::io::stderr().is_terminal())
@@ -100,11 +103,8 @@ async fn serve(cfg: GatewayConfig) -> Result<(), GatewayError> {
             let listener = modbus::bind(addr)
                 .await
                 .map_err(|e| GatewayError::Startup(format!("modbus.listen {addr}: {e}")))?;
-            let opts = modbus::ModbusOptions {
-                word_order: cfg.modbus.word_order,
-                max_connections: cfg.modbus.max_connections,
-                idle_timeout: Duration::from_secs_f64(cfg.modbus.idle_timeout_s),
-            };
+            let mut opts = modbus::ModbusOptions::of(&cfg.modbus);
+            opts.read_only = cfg.loops.iter().map(|l| l.read_only).collect();
             info!(listen = %addr, word_order = ?opts.word_order, loops = state.loops().len(), "Modbus TCP server listening");
             modbus_task = Some(tokio::spawn(modbus::serve(
                 listener,
@@ -114,7 +114,12 @@ async fn serve(cfg: GatewayConfig) -> Result<(), GatewayError> {
             )));
         }
         if cfg.opcua.enabled {
-            let server = opcua::build(&cfg.opcua, Arc::clone(&state), Arc::clone(&opcua_stats))
+            let server = opcua::build(
+                &cfg.opcua,
+                &cfg.loops,
+                Arc::clone(&state),
+                Arc::clone(&opcua_stats),
+            )
                 .await
                 .map_err(|e| GatewayError::Startup(e.to_string()))?;
             let handle = server.handle();
@@ -122,6 +127,7 @@ async fn serve(cfg: GatewayConfig) -> Result<(), GatewayError> {
                 endpoint = %format!("opc.tcp://{}/", cfg.opcua.listen),
                 anonymous = cfg.opcua.anonymous,
                 users = cfg.opcua.users.len(),
+                security_policies = %cfg.opcua.security_policies.join(","),
                 "OPC UA server listening"
             );
             let task = tokio::spawn(async move {
@@ -195,4 +201,41 @@ fn log_summary(st: &state::State, m: &modbus::ModbusStats, o: &opcua::OpcUaStats
         opcua_rejected = r(&o.rejected),
         "gateway summary"
     );
+}
+
+/// Warnings about secrets on disk: a `password_hash_file` (or, with hashes inline, the
+/// configuration file itself) readable by group or others. Never contains a secret.
+pub fn secret_warnings(cfg: &GatewayConfig, config_path: &Path) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut warn_if_open = |what: String, path: &Path| {
+        if let Some((true, mode)) = access::readable_by_others(path) {
+            out.push(format!(
+                "{what}: {} is readable by group or others (mode {mode:03o}): chmod 600 it",
+                path.display()
+            ));
+        }
+    };
+    for (i, u) in cfg.opcua.users.iter().enumerate() {
+        if let Some(p) = u.hash_file_path() {
+            warn_if_open(format!("opcua.user[{i}].password_hash_file"), &p);
+        }
+    }
+    if cfg.opcua.users.iter().any(|u| u.password_hash.is_some()) {
+        warn_if_open("opcua.user[].password_hash (inline)".into(), config_path);
+    }
+    let key = Path::new(&cfg.opcua.pki_dir).join(pki::OWN_KEY);
+    warn_if_open("opcua.pki_dir (server private key)".into(), &key);
+    out
+}
+
+/// The configuration as `check-config` prints it: every default filled in, password hashes
+/// replaced by a placeholder.
+pub fn printable_config(cfg: &GatewayConfig) -> Result<String, toml::ser::Error> {
+    let mut shown = cfg.clone();
+    for u in &mut shown.opcua.users {
+        if u.password_hash.is_some() {
+            u.password_hash = Some("(argon2 hash, not shown)".into());
+        }
+    }
+    toml::to_string_pretty(&shown)
 }

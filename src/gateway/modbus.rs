@@ -13,16 +13,29 @@
 //!
 //! A frame tokio-modbus cannot decode at all (wrong protocol id, length 0, function code ≥ 0x80,
 //! byte count not matching the quantity) closes that connection; other connections go on.
+//!
+//! Access: only peers on `modbus.allow` are served (others are closed on accept); at most
+//! `max_connections_per_address` connections per address, and the last `dcs_reserved_connections`
+//! slots are for `modbus.dcs` addresses only. A request frame must be complete within
+//! `frame_timeout_s` of its first byte, and a connection without a complete frame for
+//! `idle_timeout_s` is closed (a byte now and then keeps nothing open). A write to a `read_only`
+//! loop gets exception 02 (illegal data address), like every other register that cannot be
+//! written: the function itself is supported, the address is not writable. Every accepted write
+//! and every refused connection is one `audit` log line with the peer address.
 
+use super::access::AddrList;
 use super::state::{State, View};
-use crate::config::{WordOrder, MODBUS_BLOCK_LEN};
+use crate::config::{ModbusConfig, WordOrder, MODBUS_BLOCK_LEN};
 use crate::ipc::monotonic_ns;
+use std::collections::HashMap;
 use std::future::Future;
 use std::io;
+use std::net::IpAddr;
 use std::net::SocketAddr;
 use std::pin::Pin;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
+use std::sync::Mutex;
 use std::task::{Context, Poll};
 use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
@@ -114,6 +127,8 @@ pub struct RegisterMap {
     /// (base, loop index), sorted by base.
     blocks: Vec<(u16, usize)>,
     order: WordOrder,
+    /// Loop indices whose OP, SP, PV cannot be written.
+    read_only: Vec<bool>,
 }
 
 /// Values a write sets on one loop.
@@ -134,7 +149,17 @@ impl RegisterMap {
             .map(|(i, l)| (l.modbus_base, i))
             .collect();
         blocks.sort_unstable();
-        RegisterMap { blocks, order }
+        RegisterMap {
+            blocks,
+            order,
+            read_only: Vec::new(),
+        }
+    }
+
+    /// The same map with the loops `read_only[i]` not writable.
+    pub fn with_read_only(mut self, read_only: Vec<bool>) -> RegisterMap {
+        self.read_only = read_only;
+        self
     }
 
     /// The loop and offset of register `addr`, if it lies in a block.
@@ -198,8 +223,12 @@ impl RegisterMap {
         while k < values.len() {
             let a = addr + k as u16;
             let (i, off) = self.locate(a).ok_or(ExceptionCode::IllegalDataAddress)?;
-            // Only whole float32 fields OP, SP, PV are writable.
-            if off >= reg::OP_SEQ || off % 2 != 0 || k + 1 >= values.len() {
+            // Only whole float32 fields OP, SP, PV are writable, and not on a read-only loop.
+            if off >= reg::OP_SEQ
+                || off % 2 != 0
+                || k + 1 >= values.len()
+                || self.read_only.get(i).copied().unwrap_or(false)
+            {
                 return Err(ExceptionCode::IllegalDataAddress);
             }
             let v = f32::from_bits(join32([values[k], values[k + 1]], self.order)) as f64;
@@ -223,14 +252,41 @@ impl RegisterMap {
     /// Writes `values` at `addr`: all or nothing.
     pub fn write(&self, state: &State, addr: u16, values: &[u16]) -> Result<(), ExceptionCode> {
         let writes = self.parse_write(addr, values, MAX_WRITE)?;
-        for (i, w) in writes {
-            state.write(i, w.op, w.sp, w.pv);
-        }
+        Self::apply(state, writes, None);
         Ok(())
+    }
+
+    /// Applies parsed writes; with a `peer`, each is one audit line (old → new).
+    fn apply(state: &State, writes: Vec<(usize, LoopWrite)>, peer: Option<SocketAddr>) {
+        for (i, w) in writes {
+            let before = peer.map(|_| state.view(i, monotonic_ns()));
+            state.write(i, w.op, w.sp, w.pv);
+            if let (Some(peer), Some(b)) = (peer, before) {
+                // One line per loop and request; SP and PV (monitoring only) ride along.
+                let tag = &state.loops()[i].tag;
+                let (var, old, new) = match (w.op, w.sp, w.pv) {
+                    (Some(x), _, _) => ("OP", b.op, x),
+                    (None, Some(x), _) => ("SP", b.sp, x),
+                    (None, None, Some(x)) => ("PV", b.pv, x),
+                    _ => continue,
+                };
+                info!(target: "stictiond::audit", audit = "write", protocol = "modbus", %peer, r#loop = %tag, var, old, new, sp = ?w.sp, pv = ?w.pv, "Modbus write accepted");
+            }
+        }
     }
 
     /// Serves one request.
     pub fn handle(&self, state: &State, req: Request<'_>) -> Result<Response, ExceptionCode> {
+        self.handle_from(state, req, None)
+    }
+
+    /// Serves one request from `peer` (audit lines for its writes).
+    pub fn handle_from(
+        &self,
+        state: &State,
+        req: Request<'_>,
+        peer: Option<SocketAddr>,
+    ) -> Result<Response, ExceptionCode> {
         match req {
             Request::ReadHoldingRegisters(addr, qty) => self
                 .read(state, addr, qty)
@@ -239,20 +295,20 @@ impl RegisterMap {
                 .read(state, addr, qty)
                 .map(Response::ReadInputRegisters),
             Request::WriteMultipleRegisters(addr, values) => {
-                self.write(state, addr, &values)?;
+                let writes = self.parse_write(addr, &values, MAX_WRITE)?;
+                Self::apply(state, writes, peer);
                 Ok(Response::WriteMultipleRegisters(addr, values.len() as u16))
             }
             Request::WriteSingleRegister(addr, value) => {
                 // Every writable field is a float32: one register is half of one.
-                self.write(state, addr, &[value])?;
+                let writes = self.parse_write(addr, &[value], MAX_WRITE)?;
+                Self::apply(state, writes, peer);
                 Ok(Response::WriteSingleRegister(addr, value))
             }
             Request::ReadWriteMultipleRegisters(raddr, rqty, waddr, values) => {
                 self.check_read(raddr, rqty)?;
                 let writes = self.parse_write(waddr, &values, MAX_RW_WRITE)?;
-                for (i, w) in writes {
-                    state.write(i, w.op, w.sp, w.pv);
-                }
+                Self::apply(state, writes, peer);
                 self.read(state, raddr, rqty)
                     .map(Response::ReadWriteMultipleRegisters)
             }
@@ -270,8 +326,12 @@ pub struct ModbusStats {
     pub exceptions: [AtomicU64; 4],
     /// Connections accepted.
     pub connections: AtomicU64,
-    /// Connections refused (over `modbus.max_connections`).
+    /// Connections refused (over a connection limit).
     pub refused: AtomicU64,
+    /// Connections refused: the peer is not on `modbus.allow`.
+    pub not_allowed: AtomicU64,
+    /// Connections closed because a frame did not complete within `modbus.frame_timeout_s`.
+    pub frame_timeouts: AtomicU64,
     /// Connections closed for an undecodable frame, an I/O error or idleness.
     pub dropped: AtomicU64,
     /// Connections open now.
@@ -283,6 +343,7 @@ struct Service {
     map: Arc<RegisterMap>,
     state: Arc<State>,
     stats: Arc<ModbusStats>,
+    peer: Option<SocketAddr>,
 }
 
 impl tokio_modbus::server::Service for Service {
@@ -292,7 +353,7 @@ impl tokio_modbus::server::Service for Service {
     type Future = std::future::Ready<Result<Response, ExceptionCode>>;
 
     fn call(&self, req: Self::Request) -> Self::Future {
-        let r = self.map.handle(&self.state, req);
+        let r = self.map.handle_from(&self.state, req, self.peer);
         match &r {
             Ok(_) => {
                 self.stats.ok.fetch_add(1, Ordering::Relaxed);
@@ -308,18 +369,78 @@ impl tokio_modbus::server::Service for Service {
     }
 }
 
-/// A client connection: closes itself after `idle` without a byte received, and gives its slot
-/// back when dropped.
+/// Open connections per client address.
+type PerAddress = Arc<Mutex<HashMap<IpAddr, usize>>>;
+
+/// Tracks MBAP frame boundaries in the bytes a client sends: 6 header bytes, the last two of
+/// which give the length of the rest.
+#[derive(Debug, Default, Clone, Copy)]
+struct FrameTracker {
+    header: [u8; 6],
+    header_len: usize,
+    body_left: usize,
+}
+
+impl FrameTracker {
+    /// Feeds `bytes`; returns whether a frame is incomplete afterwards, and whether a frame
+    /// started within them.
+    fn feed(&mut self, mut bytes: &[u8]) -> (bool, bool) {
+        let mut started = false;
+        while !bytes.is_empty() {
+            if self.header_len < 6 {
+                if self.header_len == 0 {
+                    started = true;
+                }
+                self.header[self.header_len] = bytes[0];
+                self.header_len += 1;
+                bytes = &bytes[1..];
+                if self.header_len == 6 {
+                    self.body_left = u16::from_be_bytes([self.header[4], self.header[5]]) as usize;
+                    if self.body_left == 0 {
+                        self.header_len = 0;
+                    }
+                }
+            } else {
+                let n = self.body_left.min(bytes.len());
+                self.body_left -= n;
+                bytes = &bytes[n..];
+                if self.body_left == 0 {
+                    self.header_len = 0;
+                }
+            }
+        }
+        (self.header_len != 0, started)
+    }
+}
+
+/// A client connection: closed when a frame is not complete `frame_timeout` after its first byte,
+/// or when no frame starts for `idle`; gives its slots back when dropped.
 struct Conn {
     stream: TcpStream,
     idle: Duration,
+    frame_timeout: Duration,
+    frames: FrameTracker,
+    mid_frame: bool,
     timer: Pin<Box<tokio::time::Sleep>>,
     stats: Arc<ModbusStats>,
+    per_address: PerAddress,
+    peer: SocketAddr,
 }
 
 impl Drop for Conn {
     fn drop(&mut self) {
         self.stats.open.fetch_sub(1, Ordering::Relaxed);
+        release(&self.per_address, self.peer.ip());
+    }
+}
+
+fn release(per_address: &PerAddress, ip: IpAddr) {
+    let mut m = per_address.lock().unwrap_or_else(|p| p.into_inner());
+    if let Some(n) = m.get_mut(&ip) {
+        *n -= 1;
+        if *n == 0 {
+            m.remove(&ip);
+        }
     }
 }
 
@@ -330,17 +451,33 @@ impl AsyncRead for Conn {
         buf: &mut ReadBuf<'_>,
     ) -> Poll<io::Result<()>> {
         let this = &mut *self;
+        let before = buf.filled().len();
         match Pin::new(&mut this.stream).poll_read(cx, buf) {
-            Poll::Ready(r) => {
-                let deadline = tokio::time::Instant::now() + this.idle;
-                this.timer.as_mut().reset(deadline);
-                Poll::Ready(r)
+            Poll::Ready(Ok(())) => {
+                let (mid, started) = this.frames.feed(&buf.filled()[before..]);
+                let now = tokio::time::Instant::now();
+                if mid && (started || !this.mid_frame) {
+                    // A new frame: it must be complete within frame_timeout of now.
+                    this.timer.as_mut().reset(now + this.frame_timeout);
+                } else if !mid && (this.mid_frame || started) {
+                    // Frames complete: the idle time runs from here.
+                    this.timer.as_mut().reset(now + this.idle);
+                }
+                this.mid_frame = mid;
+                Poll::Ready(Ok(()))
             }
+            Poll::Ready(Err(e)) => Poll::Ready(Err(e)),
             Poll::Pending => match this.timer.as_mut().poll(cx) {
-                Poll::Ready(()) => Poll::Ready(Err(io::Error::new(
-                    io::ErrorKind::TimedOut,
-                    "idle connection closed",
-                ))),
+                Poll::Ready(()) => {
+                    let why = if this.mid_frame {
+                        this.stats.frame_timeouts.fetch_add(1, Ordering::Relaxed);
+                        warn!(target: "stictiond::audit", audit = "connection_closed", protocol = "modbus", peer = %this.peer, reason = "frame not complete within modbus.frame_timeout_s", "Modbus connection closed");
+                        "frame not complete in time"
+                    } else {
+                        "idle connection closed"
+                    };
+                    Poll::Ready(Err(io::Error::new(io::ErrorKind::TimedOut, why)))
+                }
                 Poll::Pending => Poll::Pending,
             },
         }
@@ -374,6 +511,35 @@ pub struct ModbusOptions {
     pub max_connections: usize,
     /// Idle connections are closed after this long.
     pub idle_timeout: Duration,
+    /// Peers allowed to connect.
+    pub allow: AddrList,
+    /// Most simultaneous connections from one address.
+    pub max_connections_per_address: usize,
+    /// A frame must be complete this long after its first byte.
+    pub frame_timeout: Duration,
+    /// DCS addresses, which may use the reserved slots.
+    pub dcs: AddrList,
+    /// Slots only DCS addresses may use.
+    pub dcs_reserved_connections: usize,
+    /// Loop indices (configuration order) that cannot be written.
+    pub read_only: Vec<bool>,
+}
+
+impl ModbusOptions {
+    /// The options of `[modbus]` (loops all writable: see [`ModbusOptions::read_only`]).
+    pub fn of(m: &ModbusConfig) -> ModbusOptions {
+        ModbusOptions {
+            word_order: m.word_order,
+            max_connections: m.max_connections,
+            idle_timeout: Duration::from_secs_f64(m.idle_timeout_s),
+            allow: AddrList::new(&m.allow),
+            max_connections_per_address: m.max_connections_per_address,
+            frame_timeout: Duration::from_secs_f64(m.frame_timeout_s),
+            dcs: AddrList::new(&m.dcs),
+            dcs_reserved_connections: m.dcs_reserved_connections,
+            read_only: Vec::new(),
+        }
+    }
 }
 
 /// Binds `addr` (errors are reported before anything else starts).
@@ -389,32 +555,75 @@ pub async fn serve(
     stats: Arc<ModbusStats>,
 ) {
     let service = Service {
-        map: Arc::new(RegisterMap::new(&state, opts.word_order)),
+        map: Arc::new(
+            RegisterMap::new(&state, opts.word_order).with_read_only(opts.read_only.clone()),
+        ),
         state,
         stats: Arc::clone(&stats),
+        peer: None,
     };
+    let per_address: PerAddress = Arc::default();
     let server = tokio_modbus::server::tcp::Server::new(listener);
     let on_connected = |stream: TcpStream, peer: SocketAddr| {
-        let service = service.clone();
+        let mut service = service.clone();
         let stats = Arc::clone(&stats);
         let opts = opts.clone();
+        let per_address = Arc::clone(&per_address);
         async move {
-            if stats.open.fetch_add(1, Ordering::Relaxed) >= opts.max_connections {
-                stats.open.fetch_sub(1, Ordering::Relaxed);
-                let n = stats.refused.fetch_add(1, Ordering::Relaxed) + 1;
-                if n.is_power_of_two() {
-                    warn!(%peer, refused = n, max = opts.max_connections, "Modbus connection refused: too many connections");
-                }
+            let refuse = |reason: &str, counter: &AtomicU64| {
+                counter.fetch_add(1, Ordering::Relaxed);
+                warn!(target: "stictiond::audit", audit = "connection_refused", protocol = "modbus", %peer, reason, "Modbus connection refused");
+            };
+            if !opts.allow.contains(peer.ip()) {
+                refuse("not on modbus.allow", &stats.not_allowed);
                 return Ok(None);
+            }
+            let dcs = opts.dcs.contains(peer.ip());
+            let limit = if dcs {
+                opts.max_connections
+            } else {
+                opts.max_connections - opts.dcs_reserved_connections
+            };
+            if stats.open.fetch_add(1, Ordering::Relaxed) >= limit {
+                stats.open.fetch_sub(1, Ordering::Relaxed);
+                refuse(
+                    if dcs || opts.dcs_reserved_connections == 0 {
+                        "too many connections (modbus.max_connections)"
+                    } else {
+                        "too many connections (the rest are reserved for modbus.dcs)"
+                    },
+                    &stats.refused,
+                );
+                return Ok(None);
+            }
+            {
+                let mut m = per_address.lock().unwrap_or_else(|p| p.into_inner());
+                let n = m.entry(peer.ip()).or_insert(0);
+                if *n >= opts.max_connections_per_address {
+                    drop(m);
+                    stats.open.fetch_sub(1, Ordering::Relaxed);
+                    refuse(
+                        "too many connections from this address (modbus.max_connections_per_address)",
+                        &stats.refused,
+                    );
+                    return Ok(None);
+                }
+                *n += 1;
             }
             let _ = stream.set_nodelay(true);
             stats.connections.fetch_add(1, Ordering::Relaxed);
             debug!(%peer, "Modbus client connected");
+            service.peer = Some(peer);
             let conn = Conn {
                 stream,
                 idle: opts.idle_timeout,
+                frame_timeout: opts.frame_timeout,
+                frames: FrameTracker::default(),
+                mid_frame: false,
                 timer: Box::pin(tokio::time::sleep(opts.idle_timeout)),
                 stats,
+                per_address,
+                peer,
             };
             Ok(Some((service, conn)))
         }
@@ -567,6 +776,48 @@ mod tests {
         assert_eq!(join32([r[6], r[7]], WordOrder::Big), 1);
         let view = st.view(0, 0);
         assert_eq!((view.op, view.sp, view.pv), (55.0, 50.0, 49.5));
+    }
+
+    #[test]
+    fn a_read_only_loop_answers_writes_with_illegal_data_address_and_reads_normally() {
+        let (st, map) = rig("big");
+        let map = map.with_read_only(vec![false, true]);
+        let op = float_regs(3.0, WordOrder::Big);
+        assert_eq!(
+            map.write(&st, 100, &op),
+            Err(ExceptionCode::IllegalDataAddress)
+        );
+        assert_eq!(
+            map.handle(
+                &st,
+                Request::WriteMultipleRegisters(0, Cow::Owned(op.to_vec()))
+            )
+            .map(|_| ()),
+            Ok(()),
+            "the other loop stays writable"
+        );
+        assert_eq!(st.view(1, 0).op_seq, 0);
+        assert!(map.read(&st, 100, 19).is_ok());
+    }
+
+    #[test]
+    fn frame_tracker_sees_mbap_boundaries_across_reads() {
+        let mut f = FrameTracker::default();
+        // Read holding registers: 6 header bytes, length 6.
+        let frame = [0, 1, 0, 0, 0, 6, 1, 3, 0, 0, 0, 1];
+        assert_eq!(f.feed(&frame), (false, true));
+        assert_eq!(f.feed(&frame[..3]), (true, true));
+        assert_eq!(f.feed(&frame[3..9]), (true, false));
+        assert_eq!(f.feed(&frame[9..]), (false, false));
+        // Length 0xFFFF and a trickle: the frame stays incomplete.
+        assert_eq!(f.feed(&[0, 1, 0, 0, 0xFF, 0xFF]), (true, true));
+        for _ in 0..1000 {
+            assert_eq!(f.feed(&[7]), (true, false));
+        }
+        let mut two = frame.to_vec();
+        two.extend_from_slice(&frame[..4]);
+        let mut g = FrameTracker::default();
+        assert_eq!(g.feed(&two), (true, true));
     }
 
     #[test]

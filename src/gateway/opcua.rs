@@ -17,29 +17,36 @@
 //!
 //! Values are read live from the shared state on every Read (and sampled for subscriptions).
 //! A write of anything but a number to `OP`, `SP` or `PV` gets `BadTypeMismatch`; NaN is forwarded
-//! to the daemon like over Modbus. Security: message security mode None; sessions are anonymous
-//! only if `opcua.anonymous = true`, otherwise user name and password, the password encrypted with
-//! the server's certificate (Basic256Sha256).
+//! to the daemon like over Modbus. On a `read_only` loop `OP`, `SP` and `PV` are not writable.
+//!
+//! Security: endpoints Sign and SignAndEncrypt for each policy of `opcua.security_policies`
+//! (Basic256Sha256, Aes128_Sha256_RsaOaep, Aes256_Sha256_RsaPss by default); a None endpoint only
+//! if that list names it, and never with a user-name token. Client certificates are checked
+//! against `pki_dir/trusted` ([`super::pki`]). Passwords are checked against argon2 hashes, failed
+//! logins lock the user name out ([`super::access::LoginGuard`]), and every login, refusal and
+//! accepted write is one `audit` log line.
 
+use super::access::{escape, verify_password, LoginGuard, Verdict, DUMMY_HASH};
 use super::state::{State, QUALITY_NO_COMMAND};
-use crate::config::OpcUaConfig;
+use crate::config::{GatewayLoop, OpcUaConfig};
 use crate::ipc::{method_code, monotonic_ns};
 use opcua::crypto::SecurityPolicy;
 use opcua::nodes::{ObjectBuilder, VariableBuilder};
+use opcua::server::address_space::AccessLevel;
 use opcua::server::authenticator::{
     user_pass_security_policy_id, AuthManager, Password, UserToken,
 };
 use opcua::server::node_manager::memory::{simple_node_manager, SimpleNodeManager};
-use opcua::server::{
-    ServerBuilder, ServerEndpoint, ServerHandle, ServerUserToken, ANONYMOUS_USER_TOKEN_ID,
-};
+use opcua::server::{ServerBuilder, ServerEndpoint, ServerHandle};
 use opcua::types::{
     BuildInfo, DataTypeId, DataValue, DateTime, MessageSecurityMode, NodeId, NumericRange,
     ObjectId, QualifiedName, StatusCode, UAString, UserTokenPolicy, UserTokenType, Variant,
 };
+use std::cell::RefCell;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 use tokio::net::TcpListener;
 
 /// Namespace URI of the gateway's nodes.
@@ -116,32 +123,54 @@ pub enum OpcUaError {
     Build(String),
 }
 
-/// User name/password checks, and the token policies the server advertises: unlike the library's
-/// default (which names no policy, so clients send passwords in plain text on a None endpoint),
-/// the user-name policy names Basic256Sha256, so clients encrypt the password with the server's
-/// certificate.
+/// User name/password checks against argon2 hashes, the lock-out of user names after failed
+/// logins, and the token policies the server advertises: anonymous if allowed, user name only on
+/// secure endpoints (so a password never crosses a None endpoint), naming the endpoint's policy so
+/// clients encrypt the password with the server's certificate.
 struct Authenticator {
     anonymous: bool,
+    /// (user name, argon2 hash).
     users: Vec<(String, String)>,
+    guard: LoginGuard<String>,
 }
 
 /// Policy id of anonymous tokens (async-opcua's `POLICY_ID_ANONYMOUS`, which it checks).
 const POLICY_ANONYMOUS: &str = "anonymous";
 
-/// Compares without an early exit on the first differing byte.
-fn same_secret(a: &[u8], b: &[u8]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+thread_local! {
+    /// The user of the request being served on this thread: set by the access-level check that
+    /// async-opcua makes, synchronously, right before it calls a write callback.
+    static CURRENT_USER: RefCell<String> = const { RefCell::new(String::new()) };
+}
+
+fn current_user() -> String {
+    CURRENT_USER.with(|u| u.borrow().clone())
+}
+
+/// The log name of a user token.
+fn user_of(token: &UserToken) -> String {
+    if token.is_anonymous() {
+        "(anonymous)".into()
+    } else {
+        escape(&token.0)
+    }
+}
+
+fn secure(endpoint: &ServerEndpoint) -> bool {
+    endpoint.security_mode != MessageSecurityMode::None.to_string()
 }
 
 #[async_trait::async_trait]
 impl AuthManager for Authenticator {
     async fn authenticate_anonymous_token(
         &self,
-        _endpoint: &ServerEndpoint,
+        endpoint: &ServerEndpoint,
     ) -> Result<(), opcua::types::Error> {
         if self.anonymous {
+            tracing::info!(target: "stictiond::audit", audit = "login", protocol = "opcua", user = "(anonymous)", endpoint = %endpoint.security_policy, mode = %endpoint.security_mode, "OPC UA session activated");
             Ok(())
         } else {
+            tracing::warn!(target: "stictiond::audit", audit = "login_refused", protocol = "opcua", user = "(anonymous)", reason = "anonymous not allowed", "OPC UA session refused");
             Err(opcua::types::Error::new(
                 StatusCode::BadIdentityTokenRejected,
                 "anonymous sessions are not allowed (opcua.anonymous = false)",
@@ -151,23 +180,63 @@ impl AuthManager for Authenticator {
 
     async fn authenticate_username_identity_token(
         &self,
-        _endpoint: &ServerEndpoint,
+        endpoint: &ServerEndpoint,
         username: &str,
         password: &Password,
     ) -> Result<UserToken, opcua::types::Error> {
-        let mut found = None;
-        for (i, (u, p)) in self.users.iter().enumerate() {
-            if u == username && same_secret(p.as_bytes(), password.get().as_bytes()) {
-                found = Some(i);
-            }
+        let user = escape(username);
+        let denied = |reason: &str| {
+            opcua::types::Error::new(StatusCode::BadUserAccessDenied, reason.to_string())
+        };
+        if !secure(endpoint) {
+            tracing::warn!(target: "stictiond::audit", audit = "login_refused", protocol = "opcua", user = %user, reason = "user name over a None endpoint", "OPC UA session refused");
+            return Err(denied("user names are accepted over secure endpoints only"));
         }
-        found.map(|i| UserToken(format!("user{i}"))).ok_or_else(|| {
-            tracing::warn!(user = %username, "OPC UA session refused: wrong user name or password");
-            opcua::types::Error::new(
-                StatusCode::BadUserAccessDenied,
-                "wrong user name or password",
-            )
-        })
+        let key = username.to_string();
+        if let Verdict::Locked(left) = self.guard.check(&key, Instant::now()) {
+            tracing::warn!(target: "stictiond::audit", audit = "login_refused", protocol = "opcua", user = %user, reason = "locked out", locked_for_s = left.as_secs_f64().ceil(), "OPC UA session refused");
+            return Err(denied("too many failed logins: locked out for a while"));
+        }
+        let known = self.users.iter().position(|(u, _)| u == username);
+        let hash = known.map_or(DUMMY_HASH.to_string(), |i| self.users[i].1.clone());
+        let pw = password.get().to_string();
+        // argon2 costs tens of milliseconds: off the I/O threads.
+        let ok = tokio::task::spawn_blocking(move || verify_password(&pw, &hash))
+            .await
+            .unwrap_or(false)
+            && known.is_some();
+        if ok {
+            self.guard.succeeded(&key);
+            tracing::info!(target: "stictiond::audit", audit = "login", protocol = "opcua", user = %user, endpoint = %endpoint.security_policy, mode = %endpoint.security_mode, "OPC UA session activated");
+            Ok(UserToken(username.to_string()))
+        } else {
+            let (failures, locked) = self.guard.failed(&key, Instant::now());
+            tracing::warn!(target: "stictiond::audit", audit = "login_refused", protocol = "opcua", user = %user, reason = "wrong user name or password", failures, locked, "OPC UA session refused");
+            Err(denied("wrong user name or password"))
+        }
+    }
+
+    fn effective_user_access_level(
+        &self,
+        token: &UserToken,
+        user_access_level: AccessLevel,
+        _node_id: &NodeId,
+    ) -> AccessLevel {
+        CURRENT_USER.with(|u| {
+            let mut u = u.borrow_mut();
+            if u.as_str() != token.0 {
+                u.clear();
+                u.push_str(&token.0);
+            }
+        });
+        user_access_level
+    }
+
+    /// True with any user configured, on every endpoint: a user-name token sent to a None
+    /// endpoint anyway (not advertised there) reaches [`Self::authenticate_username_identity_token`],
+    /// which refuses it with an audit line.
+    fn supports_user_pass(&self, _endpoint: &ServerEndpoint) -> bool {
+        !self.users.is_empty()
     }
 
     fn user_token_policies(&self, endpoint: &ServerEndpoint) -> Vec<UserTokenPolicy> {
@@ -181,7 +250,7 @@ impl AuthManager for Authenticator {
                 security_policy_uri: UAString::null(),
             });
         }
-        if !self.users.is_empty() {
+        if !self.users.is_empty() && secure(endpoint) {
             out.push(UserTokenPolicy {
                 policy_id: user_pass_security_policy_id(endpoint),
                 token_type: UserTokenType::UserName,
@@ -192,6 +261,40 @@ impl AuthManager for Authenticator {
         }
         out
     }
+}
+
+/// The library's policy for a configured name (validated: one of
+/// [`crate::config::SECURITY_POLICIES`] or `None`).
+pub fn policy_of(name: &str) -> SecurityPolicy {
+    match name {
+        "Basic256Sha256" => SecurityPolicy::Basic256Sha256,
+        "Aes128_Sha256_RsaOaep" => SecurityPolicy::Aes128Sha256RsaOaep,
+        "Aes256_Sha256_RsaPss" => SecurityPolicy::Aes256Sha256RsaPss,
+        "None" => SecurityPolicy::None,
+        _ => SecurityPolicy::Unknown,
+    }
+}
+
+/// Reads each user's hash (inline, or from its `password_hash_file`), naming the key on failure.
+pub fn user_hashes(cfg: &OpcUaConfig) -> Result<Vec<(String, String)>, (String, String)> {
+    let mut out = Vec::new();
+    for (i, u) in cfg.users.iter().enumerate() {
+        let hash = match (&u.password_hash, u.hash_file_path()) {
+            (Some(h), _) => h.trim().to_string(),
+            (None, Some(path)) => {
+                let key = format!("opcua.user[{i}].password_hash_file");
+                let text = std::fs::read_to_string(&path)
+                    .map_err(|e| (key.clone(), format!("{}: {e}", path.display())))?;
+                let h = text.trim().to_string();
+                super::access::check_hash(&h)
+                    .map_err(|r| (key, format!("{}: {r}", path.display())))?;
+                h
+            }
+            (None, None) => String::new(),
+        };
+        out.push((u.user.clone(), hash));
+    }
+    Ok(out)
 }
 
 fn number(v: &DataValue) -> Option<f64> {
@@ -213,6 +316,7 @@ fn number(v: &DataValue) -> Option<f64> {
 /// Builds the server for `cfg` over `state` and binds its listener.
 pub async fn build(
     cfg: &OpcUaConfig,
+    loops: &[GatewayLoop],
     state: Arc<State>,
     stats: Arc<OpcUaStats>,
 ) -> Result<OpcUaServer, OpcUaError> {
@@ -220,9 +324,17 @@ pub async fn build(
         .listen
         .parse()
         .map_err(|_| OpcUaError::Build(format!("bad opcua.listen {:?}", cfg.listen)))?;
-    let mut token_ids: Vec<String> = Vec::new();
-    if cfg.anonymous {
-        token_ids.push(ANONYMOUS_USER_TOKEN_ID.to_string());
+    let users = user_hashes(cfg).map_err(|(k, r)| OpcUaError::Build(format!("{k}: {r}")))?;
+    let (own, created) =
+        super::pki::ensure_own(cfg).map_err(|e| OpcUaError::Build(e.to_string()))?;
+    if created {
+        tracing::info!(pki_dir = %cfg.pki_dir, thumbprint = %own.thumbprint().as_hex_string(), "OPC UA server certificate created");
+    }
+    if let Ok(until) = own.not_after() {
+        let left = until.timestamp() - DateTime::now().as_chrono().timestamp();
+        if left < 30 * 86400 {
+            tracing::warn!(not_after = %DateTime::from(until), "the OPC UA server certificate expires within 30 days (or has): `stictiond-gateway pki renew`");
+        }
     }
     let mut builder = ServerBuilder::new()
         .application_name("stictiond gateway")
@@ -239,18 +351,20 @@ pub async fn build(
         .host(addr.ip().to_string())
         .port(addr.port())
         .pki_dir(&cfg.pki_dir)
-        .certificate_path("own/cert.der")
-        .private_key_path("private/private.pem")
-        .create_sample_keypair(true)
+        .certificate_path(super::pki::OWN_CERT)
+        .private_key_path(super::pki::OWN_KEY)
+        .create_sample_keypair(false)
         .trust_client_certs(false)
+        .check_cert_time(true)
         .max_sessions(cfg.max_sessions)
+        .max_session_timeout_ms((cfg.session_timeout_s * 1000.0) as u64)
         .with_authenticator(Arc::new(Authenticator {
             anonymous: cfg.anonymous,
-            users: cfg
-                .users
-                .iter()
-                .map(|u| (u.user.clone(), u.password.clone()))
-                .collect(),
+            users,
+            guard: LoginGuard::new(
+                cfg.login_max_failures,
+                Duration::from_secs_f64(cfg.login_lockout_s),
+            ),
         }))
         .discovery_urls(vec!["/".to_owned()])
         .with_node_manager(simple_node_manager(
@@ -260,34 +374,26 @@ pub async fn build(
             },
             "stictiond",
         ));
-    for (i, u) in cfg.users.iter().enumerate() {
-        let id = format!("user{i}");
-        builder = builder.add_user_token(&id, ServerUserToken::user_pass(&u.user, &u.password));
-        token_ids.push(id);
+    let mut first = None;
+    for name in &cfg.security_policies {
+        let policy = policy_of(name);
+        let modes: &[MessageSecurityMode] = if policy == SecurityPolicy::None {
+            &[MessageSecurityMode::None]
+        } else {
+            &[
+                MessageSecurityMode::Sign,
+                MessageSecurityMode::SignAndEncrypt,
+            ]
+        };
+        for &mode in modes {
+            let id = format!("{name}-{mode}");
+            builder = builder.add_endpoint(&id, ServerEndpoint::new("/", policy, mode, &[]));
+            first.get_or_insert(id);
+        }
     }
-    let mut endpoint = ServerEndpoint::new_none("/", &token_ids);
-    if !cfg.users.is_empty() {
-        // Passwords travel encrypted with the server's certificate, though messages are not.
-        endpoint.password_security_policy = Some(SecurityPolicy::Basic256Sha256.to_str().into());
-    }
-    debug_assert_eq!(
-        endpoint.security_mode,
-        MessageSecurityMode::None.to_string()
-    );
-    let builder = builder
-        .add_endpoint("none", endpoint)
-        .default_endpoint("none");
+    let builder = builder.default_endpoint(first.expect("validated: at least one policy"));
     let (server, handle) = builder.build().map_err(OpcUaError::Build)?;
-    let cert = std::path::Path::new(&cfg.pki_dir).join("own/cert.der");
-    if !cfg.users.is_empty() && !cert.is_file() {
-        // Without its key the server cannot decrypt passwords: refuse to start rather than
-        // refuse every login.
-        return Err(OpcUaError::Build(format!(
-            "opcua.pki_dir: no server certificate at {} and none could be created there",
-            cert.display()
-        )));
-    }
-    populate(&handle, &state, &stats)?;
+    populate(&handle, &state, &stats, loops)?;
     let listener = TcpListener::bind(addr)
         .await
         .map_err(|source| OpcUaError::Bind { addr, source })?;
@@ -315,6 +421,7 @@ fn populate(
     handle: &ServerHandle,
     state: &Arc<State>,
     stats: &Arc<OpcUaStats>,
+    loops: &[GatewayLoop],
 ) -> Result<(), OpcUaError> {
     let nm = handle
         .node_managers()
@@ -346,8 +453,15 @@ fn populate(
             }
             b.insert(space);
         };
+        let writable = !loops.get(i).is_some_and(|c| c.read_only);
         for name in ["OP", "SP", "PV"] {
-            add(&mut space, name, DataTypeId::Double, 0.0f64.into(), true);
+            add(
+                &mut space,
+                name,
+                DataTypeId::Double,
+                0.0f64.into(),
+                writable,
+            );
         }
         add(
             &mut space,
@@ -430,20 +544,37 @@ fn populate(
                 Ok(DataValue::new_now(get(&st.view(i, monotonic_ns()))))
             });
         }
+        if !writable {
+            continue;
+        }
         for name in ["OP", "SP", "PV"] {
             let (st, stats) = (Arc::clone(state), Arc::clone(stats));
             let which = name.to_string();
+            let tag = l.tag.clone();
             inner.add_write_callback(var(name), move |value, range: &NumericRange| {
+                let user = current_user();
                 let Some(x) = number(&value).filter(|_| matches!(range, NumericRange::None)) else {
                     stats.rejected.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!(target: "stictiond::audit", audit = "write_refused", protocol = "opcua", user = %user_of(&UserToken(user)), r#loop = %tag, var = %which, reason = "not a number", "OPC UA write refused");
                     return StatusCode::BadTypeMismatch;
                 };
-                match which.as_str() {
-                    "OP" => st.write(i, Some(x), None, None),
-                    "SP" => st.write(i, None, Some(x), None),
-                    _ => st.write(i, None, None, Some(x)),
+                let before = st.view(i, monotonic_ns());
+                let old = match which.as_str() {
+                    "OP" => {
+                        st.write(i, Some(x), None, None);
+                        before.op
+                    }
+                    "SP" => {
+                        st.write(i, None, Some(x), None);
+                        before.sp
+                    }
+                    _ => {
+                        st.write(i, None, None, Some(x));
+                        before.pv
+                    }
                 };
                 stats.writes.fetch_add(1, Ordering::Relaxed);
+                tracing::info!(target: "stictiond::audit", audit = "write", protocol = "opcua", user = %user_of(&UserToken(user)), r#loop = %tag, var = %which, old, new = x, "OPC UA write accepted");
                 StatusCode::Good
             });
         }

@@ -244,13 +244,12 @@ async fn connect_opcua(cfg: &SimConfig) -> Result<OpcUaClient, HilError> {
     };
     let h = &cfg.hil;
     let g = &h.gateway;
-    let pki = std::env::temp_dir().join(format!("plantsim-pki-{}", std::process::id()));
     let mut client = ClientBuilder::new()
         .application_name("plantsim")
         .application_uri("urn:stictiond:plantsim")
         .product_uri("urn:stictiond")
-        .pki_dir(&pki)
-        .create_sample_keypair(false)
+        .pki_dir(&g.opcua_pki_dir)
+        .create_sample_keypair(true)
         .trust_server_certs(true)
         .session_retry_limit(-1)
         .client()
@@ -259,10 +258,16 @@ async fn connect_opcua(cfg: &SimConfig) -> Result<OpcUaClient, HilError> {
         (Some(u), Some(p)) => IdentityToken::UserName(u.clone(), Password::new(p.clone())),
         _ => IdentityToken::Anonymous,
     };
+    let policy = crate::gateway::opcua::policy_of(&g.opcua_security_policy);
+    let mode = match g.opcua_security_mode.as_str() {
+        "Sign" => MessageSecurityMode::Sign,
+        "SignAndEncrypt" => MessageSecurityMode::SignAndEncrypt,
+        _ => MessageSecurityMode::None,
+    };
     let endpoint: EndpointDescription = (
         g.opcua_endpoint.as_str(),
-        "None",
-        MessageSecurityMode::None,
+        policy.to_uri(),
+        mode,
         UserTokenPolicy::anonymous(),
     )
         .into();
@@ -274,7 +279,6 @@ async fn connect_opcua(cfg: &SimConfig) -> Result<OpcUaClient, HilError> {
     .await
     .map_err(|_| gw_err(format!("connecting to {}: timed out", g.opcua_endpoint)))?
     .map_err(|e| gw_err(format!("connecting to {}: {e}", g.opcua_endpoint)))?;
-    let _ = std::fs::remove_dir_all(&pki);
     let event_loop = event_loop.spawn();
     if !tokio::time::timeout(timeout, session.wait_for_connection())
         .await

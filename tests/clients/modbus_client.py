@@ -9,6 +9,11 @@ Subcommands:
   read       print one loop's block as JSON
   hostile    wrong function codes, out-of-range addresses, bad quantities, NaN, garbage frames
   flood      many connections hammering the server while one well-behaved client works
+  refused    a client from --source (e.g. 127.0.0.2, not on modbus.allow) must get no answer
+  readonly   writes to a read-only loop's OP get exception 02; reads work
+  trickle    --connections sockets send MBAP length 0xFFFF and then one byte per second: each
+             must be closed by the server (seconds until closed are printed)
+  dcs        a well-behaved DCS: write OP and read the block every 50 ms for --seconds
 """
 
 import argparse
@@ -41,7 +46,8 @@ def check(ok, what):
 
 
 def connect(args):
-    c = ModbusTcpClient("127.0.0.1", port=args.port, timeout=3, retries=0)
+    source = (args.source, 0) if getattr(args, "source", None) else None
+    c = ModbusTcpClient("127.0.0.1", port=args.port, timeout=3, retries=0, source_address=source)
     if not c.connect():
         print(json.dumps({"ok": False, "failures": [f"cannot connect to 127.0.0.1:{args.port}"]}))
         sys.exit(1)
@@ -353,6 +359,97 @@ def cmd_flood(args):
     return out
 
 
+def cmd_refused(args):
+    """From --source: the connection is closed at once; no request is answered."""
+    out = {"answers": 0, "errors": []}
+    for _ in range(args.count):
+        s = socket.socket()
+        s.settimeout(3)
+        try:
+            s.bind((args.source, 0))
+            s.connect(("127.0.0.1", args.port))
+            s.sendall(struct.pack(">HHHB", 1, 0, 6, 1) + struct.pack(">BHH", 3, args.base, 2))
+            data = s.recv(260)
+            if data:
+                out["answers"] += 1
+            else:
+                out["errors"].append("closed")
+        except OSError as e:
+            out["errors"].append(type(e).__name__)
+        finally:
+            s.close()
+    check(out["answers"] == 0, f"a client not on the allowlist was answered: {out}")
+    return out
+
+
+def cmd_readonly(args):
+    c = connect(args)
+    order, base = args.word_order, args.base
+    r = c.write_registers(base + OP, f32_regs(12.5, order))
+    b = read_block(c, base, order)
+    c.close()
+    out = {"write_exception": exception_code(r), "op_seq": b["op_seq"]}
+    check(out["write_exception"] == 2, f"write to a read-only loop: want exception 2: {out}")
+    check(out["op_seq"] == 0, f"a refused write made a sample: {out}")
+    return out
+
+
+def cmd_trickle(args):
+    """Frames that never complete: MBAP header with length 0xFFFF, then one byte per second."""
+    socks = []
+    for _ in range(args.connections):
+        s = socket.create_connection(("127.0.0.1", args.port), timeout=0.2)
+        s.sendall(struct.pack(">HHH", 7, 0, 0xFFFF))
+        socks.append([s, None])
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < args.seconds and any(x[1] is None for x in socks):
+        for x in socks:
+            if x[1] is not None:
+                continue
+            try:
+                x[0].sendall(b"\x01")
+                if x[0].recv(16) == b"":
+                    x[1] = time.monotonic() - t0
+            except socket.timeout:
+                pass
+            except OSError:
+                x[1] = time.monotonic() - t0
+        time.sleep(0.8)
+    closed = [x[1] for x in socks]
+    for x in socks:
+        x[0].close()
+    out = {"closed_after_s": closed}
+    check(all(c is not None for c in closed), f"a trickled frame stayed open {args.seconds} s: {out}")
+    return out
+
+
+def cmd_dcs(args):
+    c = connect(args)
+    order, base = args.word_order, args.base
+    out = {"writes": 0, "reads": 0, "errors": []}
+    until = time.monotonic() + args.seconds
+    k = 0
+    while time.monotonic() < until:
+        try:
+            r = c.write_registers(base + OP, f32_regs(40.0 + (k % 10), order))
+            if r.isError():
+                out["errors"].append(f"write exception {exception_code(r)}")
+            else:
+                out["writes"] += 1
+            read_block(c, base, order)
+            out["reads"] += 1
+        except Exception as e:
+            out["errors"].append(type(e).__name__)
+            c.close()
+            c = connect(args)
+        k += 1
+        time.sleep(0.05)
+    c.close()
+    check(not out["errors"], f"the DCS was disturbed: {out}")
+    check(out["writes"] > 0, f"no writes: {out}")
+    return out
+
+
 def finite(v):
     """JSON has no NaN or infinities: write them as strings."""
     if isinstance(v, float) and not math.isfinite(v):
@@ -366,7 +463,9 @@ def finite(v):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("command", choices=["roundtrip", "write", "read", "hostile", "flood"])
+    p.add_argument("command", choices=["roundtrip", "write", "read", "hostile", "flood",
+                                        "refused", "readonly", "trickle", "dcs"])
+    p.add_argument("--source", help="local address to connect from (e.g. 127.0.0.2)")
     p.add_argument("--port", type=int, required=True)
     p.add_argument("--base", type=int, default=0, help="first register of the loop's block")
     p.add_argument("--word-order", choices=["big", "little"], default="big")

@@ -6,6 +6,15 @@ when every check passed (1 otherwise, with the failed checks listed). Loopback o
 Subcommands:
   roundtrip  browse the loop object, write OP, read the answering command, wrong writes
   auth       anonymous / wrong password / right password
+  gencert    make a client application certificate (--cert DER, --key PEM, --uri)
+  endpoints  list the server's endpoints (policy, mode, user token types)
+  refused    a session that must be refused (untrusted certificate, password over None, ...)
+  bruteforce --count wrong passwords, then the right one (which must be refused: locked out)
+  readonly   writes to a read-only loop's OP must fail, reads work
+  hold       keep a session and write OP every 50 ms for --seconds; print reads/writes
+
+Security (every subcommand that connects): --policy Basic256Sha256|Aes128Sha256RsaOaep|
+Aes256Sha256RsaPss (none: the None endpoint), --mode Sign|SignAndEncrypt, --cert, --key.
 """
 
 import argparse
@@ -16,7 +25,10 @@ import math
 import sys
 import time
 
+from pathlib import Path
+
 from asyncua import Client, ua
+from asyncua.crypto import security_policies
 
 NS_URI = "urn:stictiond:gateway"
 VARIABLES = {
@@ -37,11 +49,30 @@ def check(ok, what):
     return ok
 
 
+APP_URI = "urn:stictiond:test-client"
+
+
 def client(args, user=None, password=None):
     c = Client(args.url, timeout=5)
+    c.application_uri = getattr(args, "uri", None) or APP_URI
     if user is not None:
         c.set_user(user)
         c.set_password(password)
+    return c
+
+
+async def secure(c, args):
+    """Applies --policy/--mode/--cert/--key to client c (None endpoint when no --policy)."""
+    if args.policy:
+        policy = getattr(security_policies, f"SecurityPolicy{args.policy}")
+        mode = getattr(ua.MessageSecurityMode, args.mode)
+        await c.set_security(policy, args.cert, args.key, mode=mode)
+    return c
+
+
+async def session(args, user=None, password=None):
+    c = client(args, user, password)
+    await secure(c, args)
     return c
 
 
@@ -52,7 +83,7 @@ async def status_of(node):
 
 async def roundtrip(args):
     out = {}
-    async with client(args, args.user, args.password) as c:
+    async with await session(args, args.user, args.password) as c:
         ns = await c.get_namespace_index(NS_URI)
         obj = await c.nodes.objects.get_child([f"{ns}:{args.tag}"])
         children = {}
@@ -151,7 +182,7 @@ async def auth(args):
                                   ("unknown_user", "nobody", args.password),
                                   ("right_password", args.user, args.password)]:
         try:
-            async with client(args, user, password) as c:
+            async with await session(args, user, password) as c:
                 ns = await c.get_namespace_index(NS_URI)
                 await c.get_node(f"ns={ns};s={args.tag}.Heartbeat").read_value()
                 out[label] = "accepted"
@@ -161,6 +192,132 @@ async def auth(args):
     check(out["wrong_password"] != "accepted", f"a wrong password must be refused: {out}")
     check(out["unknown_user"] != "accepted", f"an unknown user must be refused: {out}")
     check(out["right_password"] == "accepted", f"the right password must be accepted: {out}")
+    return out
+
+
+async def gencert(args):
+    from cryptography import x509
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+    from asyncua.crypto.cert_gen import setup_self_signed_certificate
+    await setup_self_signed_certificate(Path(args.key), Path(args.cert), args.uri or APP_URI,
+                                        "localhost", [ExtendedKeyUsageOID.CLIENT_AUTH],
+                                        {"commonName": args.name})
+    return {"cert": args.cert}
+
+
+async def endpoints(args):
+    c = Client(args.url, timeout=5)
+    eps = await c.connect_and_get_server_endpoints()
+    out = []
+    for e in eps:
+        out.append({
+            "policy": e.SecurityPolicyUri.split("#")[-1],
+            "mode": e.SecurityMode.name,
+            "tokens": sorted({t.TokenType.name for t in e.UserIdentityTokens}),
+        })
+    # The server certificate's subject alternative names (URI, DNS, IP).
+    from cryptography import x509
+    cert = x509.load_der_x509_certificate(eps[0].ServerCertificate)
+    san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    return {"endpoints": out,
+            "san_uris": san.get_values_for_type(x509.UniformResourceIdentifier),
+            "san_dns": san.get_values_for_type(x509.DNSName),
+            "san_ips": [str(a) for a in san.get_values_for_type(x509.IPAddress)]}
+
+
+async def refused(args):
+    """Tries --attempts sessions that must all be refused; with --craft, sends the user-name token
+    to the None endpoint with the policy id the server would use, like a hand-made client."""
+    out = {"errors": []}
+    for _ in range(args.attempts):
+        c = client(args, args.user, args.password)
+        try:
+            await secure(c, args)
+            if args.craft:
+                await c.connect_socket()
+                try:
+                    await c.send_hello()
+                    await c.open_secure_channel()
+                    await c.create_session()
+                    c._policy_ids = [ua.UserTokenPolicy(PolicyId="userpass_none",
+                                                        TokenType=ua.UserTokenType.UserName)]
+                    await c.activate_session(args.user, args.password)
+                    ns = await c.get_namespace_index(NS_URI)
+                    await c.get_node(f"ns={ns};s={args.tag}.Heartbeat").read_value()
+                    out["errors"].append("accepted")
+                finally:
+                    c.disconnect_socket()
+            else:
+                async with c:
+                    ns = await c.get_namespace_index(NS_URI)
+                    await c.get_node(f"ns={ns};s={args.tag}.Heartbeat").read_value()
+                    out["errors"].append("accepted")
+        except Exception as e:
+            out["errors"].append(type(e).__name__)
+    check("accepted" not in out["errors"], f"must be refused: {out}")
+    return out
+
+
+async def bruteforce(args):
+    out = {"wrong": {}}
+    for _ in range(args.count):
+        try:
+            async with await session(args, args.user, args.password + "-wrong"):
+                out["wrong"]["accepted"] = out["wrong"].get("accepted", 0) + 1
+        except Exception as e:
+            n = type(e).__name__
+            out["wrong"][n] = out["wrong"].get(n, 0) + 1
+    try:
+        async with await session(args, args.user, args.password) as c:
+            ns = await c.get_namespace_index(NS_URI)
+            await c.get_node(f"ns={ns};s={args.tag}.Heartbeat").read_value()
+            out["right_after"] = "accepted"
+    except Exception as e:
+        out["right_after"] = type(e).__name__
+    check("accepted" not in out["wrong"], f"a wrong password was accepted: {out}")
+    check(out["right_after"] != "accepted", f"not locked out after {args.count} failures: {out}")
+    return out
+
+
+async def readonly(args):
+    out = {}
+    async with await session(args, args.user, args.password) as c:
+        ns = await c.get_namespace_index(NS_URI)
+        node = lambda name: c.get_node(f"ns={ns};s={args.tag}.{name}")
+        al = await node("OP").read_attribute(ua.AttributeIds.UserAccessLevel)
+        out["op_writable"] = bool(al.Value.Value & ua.AccessLevel.CurrentWrite.mask)
+        try:
+            await node("OP").write_value(ua.DataValue(ua.Variant(12.5, ua.VariantType.Double)))
+            out["write"] = "Good"
+        except ua.UaStatusCodeError as e:
+            out["write"] = type(e).__name__
+        out["op_seq"] = await node("OpSeq").read_value()
+    check(not out["op_writable"], f"OP of a read-only loop is writable: {out}")
+    check(out["write"] in ("BadNotWritable", "BadUserAccessDenied"), f"write to read-only OP: {out}")
+    check(out["op_seq"] == 0, f"no sample from a refused write: {out}")
+    return out
+
+
+async def hold(args):
+    """A well-behaved DCS: one session, OP written and the command read every 50 ms."""
+    out = {"writes": 0, "reads": 0, "errors": []}
+    async with await session(args, args.user, args.password) as c:
+        ns = await c.get_namespace_index(NS_URI)
+        node = lambda name: c.get_node(f"ns={ns};s={args.tag}.{name}")
+        until = time.monotonic() + args.seconds
+        k = 0
+        while time.monotonic() < until:
+            try:
+                await node("OP").write_value(ua.DataValue(ua.Variant(40.0 + (k % 10), ua.VariantType.Double)))
+                out["writes"] += 1
+                await node("Command").read_value()
+                out["reads"] += 1
+            except Exception as e:
+                out["errors"].append(type(e).__name__)
+            k += 1
+            await asyncio.sleep(0.05)
+    check(not out["errors"], f"the DCS session failed: {out}")
+    check(out["writes"] > 0, f"no writes: {out}")
     return out
 
 
@@ -178,8 +335,18 @@ def finite(v):
 def main():
     logging.basicConfig(level=logging.ERROR)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("command", choices=["roundtrip", "auth"])
-    p.add_argument("--url", required=True)
+    p.add_argument("command", choices=["roundtrip", "auth", "gencert", "endpoints", "refused",
+                                        "bruteforce", "readonly", "hold"])
+    p.add_argument("--url")
+    p.add_argument("--policy", help="Basic256Sha256, Aes128Sha256RsaOaep, Aes256Sha256RsaPss")
+    p.add_argument("--mode", default="SignAndEncrypt")
+    p.add_argument("--cert")
+    p.add_argument("--key")
+    p.add_argument("--uri")
+    p.add_argument("--name", default="stictiond test client")
+    p.add_argument("--attempts", type=int, default=1)
+    p.add_argument("--craft", action="store_true")
+    p.add_argument("--seconds", type=float, default=5.0)
     p.add_argument("--tag", default="LOOP1")
     p.add_argument("--user")
     p.add_argument("--password")
