@@ -509,7 +509,8 @@ fn opcua_offers_sign_and_encrypt_and_trusts_only_certificates_an_operator_truste
         "{list}"
     );
 
-    // The operator trusts it: the same client opens a session and writes OP, over each policy.
+    // The operator trusts it (by the name in its subject): the same client opens a session and
+    // writes OP, over each policy.
     let shown = pki(&gcfg, &["trust", "dcs-client"]);
     assert!(shown.starts_with("trusted"), "{shown}");
     assert_eq!(der_files(&rig.path("pki/trusted")).len(), 1);

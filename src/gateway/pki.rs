@@ -192,8 +192,8 @@ pub fn list(pki: &Path) -> Vec<Entry> {
     out
 }
 
-/// The one certificate whose thumbprint starts with `name` or whose file name contains it
-/// (case-insensitive).
+/// The one certificate whose thumbprint starts with `name`, or whose file name or subject contains
+/// it (case-insensitive).
 pub fn find(pki: &Path, name: &str) -> Result<Entry, PkiError> {
     let n = name.to_ascii_lowercase();
     let hits: Vec<Entry> = list(pki)
@@ -203,6 +203,7 @@ pub fn find(pki: &Path, name: &str) -> Result<Entry, PkiError> {
                 || e.path
                     .file_name()
                     .is_some_and(|f| f.to_string_lossy().to_ascii_lowercase().contains(&n))
+                || e.subject.to_ascii_lowercase().contains(&n)
         })
         .collect();
     match hits.len() {
