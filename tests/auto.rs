@@ -53,7 +53,7 @@ name = \"disturbed\"
 ";
     let dcfg = rig.daemon_config(
         "d.toml",
-        "tick_period_ms = 1000\ntrigger = \"event\"\nstale_ticks = 1000000\nsummary_interval_s = 0",
+        "tick_period_ms = 1000\ntrigger = \"event\"\nstale_ticks = 86400\nsummary_interval_s = 0",
         loops,
     );
     let daemon = rig.start_daemon(&dcfg);
