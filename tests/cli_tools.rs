@@ -9,7 +9,14 @@ use std::path::Path;
 
 /// The visible subcommands of `binary`, read from its `--help`.
 fn subcommands(binary: &str) -> Vec<String> {
-    let out = run(bin(binary), &["--help"]);
+    subcommands_of(binary, &[])
+}
+
+/// The subcommands `binary ARGS... --help` lists (without `help`).
+fn subcommands_of(binary: &str, args: &[&str]) -> Vec<String> {
+    let mut a = args.to_vec();
+    a.push("--help");
+    let out = run(bin(binary), &a);
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
     let mut in_commands = false;
@@ -34,7 +41,7 @@ fn subcommands(binary: &str) -> Vec<String> {
         }
     }
     assert!(
-        subs.len() >= 2,
+        !args.is_empty() || subs.len() >= 2,
         "{binary} --help lists its subcommands:\n{text}"
     );
     subs
@@ -157,11 +164,15 @@ fn man_pages_cover_every_subcommand() {
             String::from_utf8_lossy(&out.stderr)
         );
         let mut expected = vec![format!("{binary}.1")];
-        expected.extend(
-            subcommands(binary)
-                .iter()
-                .map(|s| format!("{binary}-{s}.1")),
-        );
+        // One page per subcommand, and one per subcommand of a subcommand (`pki list`).
+        for s in subcommands(binary) {
+            expected.push(format!("{binary}-{s}.1"));
+            expected.extend(
+                subcommands_of(binary, &[&s])
+                    .iter()
+                    .map(|n| format!("{binary}-{s}-{n}.1")),
+            );
+        }
         for page in &expected {
             let text = std::fs::read_to_string(dir.path().join(page))
                 .unwrap_or_else(|e| panic!("{page}: {e}"));

@@ -1470,29 +1470,33 @@ fn a_closed_log_pipe_leaves_both_servers_serving() {
     let gcfg = gateway_config(
         &rig,
         "g.toml",
-        "[modbus]\nlisten = \"@MODBUS@\"\nmax_connections = 16\n\
-         [opcua]\nenabled = true\nlisten = \"@OPCUA@\"\npki_dir = \"@PKI@\"\n\
-         [[opcua.user]]\nuser = \"operator\"\npassword = \"s3cret-pw\"\n",
+        &format!(
+            "[modbus]\nlisten = \"@MODBUS@\"\nmax_connections = 16\n\
+             [opcua]\nenabled = true\nlisten = \"@OPCUA@\"\npki_dir = \"@PKI@\"\n\
+             [[opcua.user]]\nuser = \"operator\"\npassword_hash = \"{}\"\n",
+            hash_of("s3cret-pw")
+        ),
         "[[loop]]\nid = 1\nname = \"FIC101\"\n",
     );
     let mut gw = start_gateway_then_close_stderr(&gcfg);
     let url = format!("opc.tcp://127.0.0.1:{}/", gcfg.opcua);
+    let dcs = client_cert(&rig, "dcs");
+    pki(&gcfg, &["add", &dcs.0]);
 
     // Refused OPC UA logins (each logs a warning), then the right password still works.
-    let auth = client(
-        "opcua_client.py",
-        &[
-            "auth",
-            "--url",
-            &url,
-            "--tag",
-            "FIC101",
-            "--user",
-            "operator",
-            "--password",
-            "s3cret-pw",
-        ],
-    );
+    let mut a = vec![
+        "auth",
+        "--url",
+        &url,
+        "--tag",
+        "FIC101",
+        "--user",
+        "operator",
+        "--password",
+        "s3cret-pw",
+    ];
+    a.extend(sec("Basic256Sha256", "SignAndEncrypt", &dcs));
+    let auth = client("opcua_client.py", &a);
     assert_eq!(auth["right_password"], "accepted");
     assert!(gw.is_running(), "the gateway died after refused logins");
 
@@ -1523,22 +1527,21 @@ fn a_closed_log_pipe_leaves_both_servers_serving() {
         &["roundtrip", "--port", &port(gcfg.modbus), "--count", "5"],
     );
     assert_eq!(v["samples"].as_array().unwrap().len(), 5);
-    let v = client(
-        "opcua_client.py",
-        &[
-            "roundtrip",
-            "--url",
-            &url,
-            "--tag",
-            "FIC101",
-            "--user",
-            "operator",
-            "--password",
-            "s3cret-pw",
-            "--count",
-            "3",
-        ],
-    );
+    let mut a = vec![
+        "roundtrip",
+        "--url",
+        &url,
+        "--tag",
+        "FIC101",
+        "--user",
+        "operator",
+        "--password",
+        "s3cret-pw",
+        "--count",
+        "3",
+    ];
+    a.extend(sec("Basic256Sha256", "SignAndEncrypt", &dcs));
+    let v = client("opcua_client.py", &a);
     assert_eq!(v["answers"].as_array().unwrap().len(), 3);
     assert!(daemon.is_running());
     gw.signal(libc::SIGTERM);

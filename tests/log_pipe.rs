@@ -88,6 +88,15 @@ impl Plant {
     /// `n` NaN samples, each answered with bad input (and a warning in the daemon's log), then
     /// a good one answered with a good command.
     fn nan_then_good(&mut self, n: u64, daemon: &mut Proc) {
+        // A loop that never had a usable OP gets no command at all (issue 12 item 3): a good OP first.
+        if self.seq == 0 {
+            let c = self.exchange(50.0);
+            assert!(
+                c.is_some_and(|c| c.quality == Quality::Good as u8),
+                "first good OP: no good answer {c:?} (daemon running: {})",
+                daemon.is_running()
+            );
+        }
         for _ in 0..n {
             let c = self.exchange(f64::NAN);
             assert!(

@@ -1,8 +1,8 @@
 //! Configuration of the daemon (`stictiond run`): tick, fail-safe, real-time, IPC, logging, loops.
 
 use super::{
-    check, positive, validate_auto, validate_namespace, validate_prefix,
-    validate_root_path, AutoConfig, Invalid, Validate,
+    check, positive, validate_auto, validate_namespace, validate_prefix, validate_root_path,
+    AutoConfig, Invalid, Validate,
 };
 use crate::compensator::Method;
 use crate::valve::Span;
