@@ -323,6 +323,7 @@ mod replay {
                 let mut valve = Valve::new(model(name), v.s, v.j, v.span());
                 let rows = stictiond::replay::replay(
                     black_box(text.as_bytes()),
+                    "bench",
                     std::io::sink(),
                     &mut valve,
                     Some("op"),

@@ -278,8 +278,8 @@ fn valve_replays_a_million_rows() {
         stictiond::valve::Span::default(),
     );
     let mut expected = Vec::with_capacity(stdout.len());
-    let n =
-        stictiond::replay::replay(text.as_bytes(), &mut expected, &mut valve, Some("op")).unwrap();
+    let n = stictiond::replay::replay(text.as_bytes(), "in", &mut expected, &mut valve, Some("op"))
+        .unwrap();
     assert_eq!(n, ROWS as u64);
     assert!(
         stdout.as_bytes() == expected.as_slice(),

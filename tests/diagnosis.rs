@@ -401,7 +401,10 @@ fn cli_diagnoses_a_simulated_run_csv() {
     let out = plantsim().arg("diagnose").arg(&bad).output().unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("no column \"t_s\""), "{err}");
+    assert!(
+        err.contains("bad.csv:1: missing required column \"t_s\""),
+        "{err}"
+    );
 }
 
 /// The data set directory: $STICTIOND_DATA, else ../shared/data relative to the crate root.
@@ -423,11 +426,11 @@ fn data_dir() -> Option<PathBuf> {
 #[test]
 fn every_real_loop_file_loads_and_diagnoses() {
     let Some(dir) = data_dir() else { return };
-    let rows = stictiond::diagnosis::evaluate::read_manifest(&dir).unwrap();
+    let rows = stictiond::plant::dataset::read_manifest(&dir).unwrap();
     assert!(rows.len() >= 190, "{} manifest rows", rows.len());
     // A sample of files across sources (the full evaluation is `plantsim diagnose --evaluate`).
     for row in rows.iter().step_by(9) {
-        let data = stictiond::diagnosis::io::load(&dir.join(&row.file))
+        let data = stictiond::plant::dataset::load_loop(&dir.join(&row.file))
             .unwrap_or_else(|e| panic!("{}: {e}", row.file));
         assert!(data.sample_time > 0.0);
         let cfg = DiagnosisConfig {

@@ -461,7 +461,8 @@ fn run(cli: Cli) -> Result<(), Failure> {
                     let f = std::fs::File::open(&path)
                         .map_err(|e| fail(format!("{}: {e}", path.display())))?;
                     stictiond::replay::replay(
-                        std::io::BufReader::with_capacity(1 << 16, f),
+                        f,
+                        &path.display().to_string(),
                         stdout,
                         &mut valve,
                         column.as_deref(),
@@ -469,6 +470,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 }
                 None => stictiond::replay::replay(
                     std::io::stdin().lock(),
+                    "stdin",
                     stdout,
                     &mut valve,
                     column.as_deref(),
@@ -667,6 +669,7 @@ fn diagnose(
     use stictiond::diagnosis::{
         self, evaluate as eval, report, Design, DiagnosisConfig, LoopType, SHIPPED_DESIGN,
     };
+    use stictiond::plant::dataset;
     let design = match design {
         DesignArg::Shipped => SHIPPED_DESIGN,
         DesignArg::CouplingScore => Design::CouplingScore,
@@ -699,7 +702,7 @@ fn diagnose(
         sources,
     }) = evaluate
     {
-        let ev = eval::evaluate(&dir, forced, design, &sources, |f| {
+        let ev = dataset::evaluate_dir(&dir, forced, design, &sources, |f| {
             eprint!("\rdiagnosing {f:<70}")
         })
         .map_err(fail)?;
@@ -715,10 +718,9 @@ fn diagnose(
         ti.map(|t| stictiond::analysis::HagglundConfig::from_tuning(0.01 * pv_span, t, None));
     let mut out = Vec::new();
     for path in &files {
-        let data =
-            diagnosis::io::load(path).map_err(|e| fail(format!("{}: {e}", path.display())))?;
+        let data = dataset::load_loop(path).map_err(fail)?;
         let lt = forced
-            .or_else(|| report::manifest_loop_type(path))
+            .or_else(|| dataset::manifest_loop_type(path))
             .unwrap_or(LoopType::Unknown);
         let cfg = DiagnosisConfig {
             loop_type: lt,

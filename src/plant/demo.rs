@@ -231,10 +231,10 @@ pub fn run(
     for (i, case) in cases.iter().enumerate() {
         let id = cfg.run.loop_id + i as u32;
         let path = crate::csv_path_for(&csv, id, cases.len() as u32);
-        let hil = metrics_of_csv(&path, &cfg)?;
+        let mut run = crate::report::read_run_csv(&path).map_err(run_err)?;
+        let hil = metrics_of_run(&run, &cfg)?;
         let mut offline_cfg = cfg.clone();
         offline_cfg.compensator = case.compensator.clone();
-        let mut run = crate::report::read_run_csv(&path).map_err(run_err)?;
         run.name = format!("HIL {}", case.label);
         let params = crate::report::RunParams::from_config(
             &format!("case {:?} of the demo", case.label),
@@ -279,28 +279,17 @@ pub fn run(
     Ok(report)
 }
 
-/// Reads a run CSV (k,t,sp,pv,op,fk,u,mv) and computes its metrics over `cfg`'s window.
-pub(crate) fn metrics_of_csv(path: &Path, cfg: &SimConfig) -> Result<Metrics, DemoError> {
-    let text =
-        std::fs::read_to_string(path).map_err(|e| run_err(format!("{}: {e}", path.display())))?;
-    let mut cols = Columns::default();
-    for (n, line) in text.lines().enumerate().skip(1) {
-        let f: Vec<f64> = line
-            .split(',')
-            .map(|x| x.parse::<f64>())
-            .collect::<Result<_, _>>()
-            .map_err(|e| run_err(format!("{}: line {}: {e}", path.display(), n + 1)))?;
-        if f.len() != 8 {
-            return Err(run_err(format!(
-                "{}: line {}: expected 8 columns",
-                path.display(),
-                n + 1
-            )));
-        }
-        cols.sp.push(f[2]);
-        cols.pv.push(f[3]);
-        cols.op.push(f[4]);
-        cols.mv.push(f[7]);
-    }
+/// The metrics of a recorded HIL run (read with the report's reader) over `cfg`'s window.
+fn metrics_of_run(run: &crate::report::Run, cfg: &SimConfig) -> Result<Metrics, DemoError> {
+    let mv = run
+        .mv
+        .clone()
+        .ok_or_else(|| run_err(format!("{}: no column \"mv\"", run.source)))?;
+    let cols = Columns {
+        sp: run.sp.clone(),
+        pv: run.pv.clone(),
+        op: run.op.clone(),
+        mv,
+    };
     Ok(cols.metrics(cfg))
 }

@@ -1,7 +1,8 @@
 //! # stictiond-plant
 //!
 //! The plant side: the HIL plant process (this module), the demo ([`demo`]), replay of recorded
-//! valve data ([`replay`]) and run reports with figures ([`report`]).
+//! valve data ([`replay`]) and run reports with figures ([`report`]); every CSV they read goes
+//! through [`csv_table`], loop data and the labelled data set through [`dataset`].
 //!
 //! The HIL plant process (`plantsim run`): PI + valve + process per loop on one side of the
 //! iceoryx2 channel, the daemon on the other.
@@ -28,6 +29,8 @@ use thiserror::Error;
 use tracing::{info, warn};
 
 pub mod corpus;
+pub mod csv_table;
+pub mod dataset;
 pub mod demo;
 #[cfg(feature = "remote")]
 mod remote;

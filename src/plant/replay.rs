@@ -1,98 +1,45 @@
 //! Valve replay: a recorded OP series through a stiction model (`plantsim valve`).
 
+use crate::csv_table::{CsvError, CsvTable};
 use crate::valve::{StictionModel, Valve};
-use std::io::{BufRead, Write};
+use std::io::{Read, Write};
 use thiserror::Error;
 
 /// Why a replay failed.
 #[derive(Debug, Error)]
 pub enum ReplayError {
-    /// Reading or writing failed.
+    /// Writing failed.
     #[error("I/O error: {0}")]
     Io(#[from] std::io::Error),
-    /// The input has no header line.
-    #[error("input is empty: expected a CSV header line")]
-    Empty,
-    /// The requested column is not in the header.
-    #[error("column {column:?} not found in header (columns: {header})")]
-    NoColumn {
-        /// Requested column.
-        column: String,
-        /// The header line.
-        header: String,
-    },
-    /// A row has no value in the column, or it is not a number.
-    #[error("line {line}, column {column:?}: {reason}")]
-    BadValue {
-        /// 1-based line number.
-        line: usize,
-        /// Column name.
-        column: String,
-        /// What is wrong.
-        reason: String,
-    },
+    /// The input could not be read, or a value is not a finite number (the message names the
+    /// input, the line and the column).
+    #[error(transparent)]
+    Csv(#[from] CsvError),
 }
 
-/// Reads CSV from `input`, passes column `column` (default: the first) through `valve`, and writes
-/// `k,x,y` rows to `out`. Returns the number of rows written. Row k = 0 holds the initial output.
-pub fn replay<R: BufRead, W: Write>(
-    mut input: R,
+/// Reads CSV from `input` (named `origin` in errors, such as a path or "stdin") with the one CSV
+/// reader ([`crate::csv_table`]), passes column `column` (default: the first) through `valve`, and
+/// writes `k,x,y` rows to `out`. Returns the number of rows written. Row k = 0 holds the initial
+/// output.
+pub fn replay<R: Read, W: Write>(
+    input: R,
+    origin: &str,
     out: W,
     valve: &mut Valve,
     column: Option<&str>,
 ) -> Result<u64, ReplayError> {
-    // One reused line buffer: no allocation per row.
-    let mut line = String::with_capacity(256);
-    if input.read_line(&mut line)? == 0 {
-        return Err(ReplayError::Empty);
-    }
-    let header = line.trim_end_matches(['\r', '\n']).to_string();
-    let idx = match column {
-        None => 0,
-        Some(name) => header
-            .split(',')
-            .position(|h| h.trim().trim_matches('"') == name)
-            .ok_or_else(|| ReplayError::NoColumn {
-                column: name.to_string(),
-                header: header.clone(),
-            })?,
+    let mut table = CsvTable::from_reader(input, origin)?;
+    let col = match column {
+        Some(name) => table.column(&[name])?,
+        None => table.column(&[table.header()[0].as_str()])?,
     };
-    let col_name = header.split(',').nth(idx).unwrap_or("").trim().to_string();
     let mut out = std::io::BufWriter::with_capacity(1 << 16, out);
     out.write_all(b"k,x,y\n")?;
     let mut k = 0u64;
+    // One reused row buffer (and the table's one record): no allocation per row.
     let mut buf = String::with_capacity(64);
-    let mut line_no = 1usize;
-    loop {
-        line.clear();
-        if input.read_line(&mut line)? == 0 {
-            break;
-        }
-        line_no += 1;
-        let row = line.trim_end_matches(['\r', '\n']);
-        if row.trim().is_empty() {
-            continue;
-        }
-        let field = row
-            .split(',')
-            .nth(idx)
-            .ok_or_else(|| ReplayError::BadValue {
-                line: line_no,
-                column: col_name.clone(),
-                reason: "missing value".into(),
-            })?;
-        let x: f64 = field.trim().parse().map_err(|_| ReplayError::BadValue {
-            line: line_no,
-            column: col_name.clone(),
-            reason: format!("not a number: {:?}", field.trim()),
-        })?;
-        if !x.is_finite() {
-            return Err(ReplayError::BadValue {
-                line: line_no,
-                column: col_name.clone(),
-                reason: format!("not finite: {x}"),
-            });
-        }
+    while table.next_record()? {
+        let x = table.number(&col)?;
         let y = valve.step(x);
         buf.clear();
         use std::fmt::Write as _;
@@ -117,7 +64,14 @@ mod tests {
     fn replays_named_column() {
         let input = "t,op\n0,50\n1,51\n2,60\n";
         let mut out = Vec::new();
-        let n = replay(input.as_bytes(), &mut out, &mut valve(), Some("op")).unwrap();
+        let n = replay(
+            input.as_bytes(),
+            "in.csv",
+            &mut out,
+            &mut valve(),
+            Some("op"),
+        )
+        .unwrap();
         assert_eq!(n, 3);
         let text = String::from_utf8(out).unwrap();
         let rows: Vec<&str> = text.lines().collect();
@@ -128,26 +82,27 @@ mod tests {
 
     #[test]
     fn errors_name_line_and_column() {
-        let e = replay(
-            "t,op\n0,50\n1,abc\n".as_bytes(),
-            Vec::new(),
-            &mut valve(),
-            Some("op"),
-        )
-        .unwrap_err();
+        let run = |text: &str, column| {
+            replay(text.as_bytes(), "in.csv", Vec::new(), &mut valve(), column)
+                .unwrap_err()
+                .to_string()
+        };
         assert_eq!(
-            e.to_string(),
-            "line 3, column \"op\": not a number: \"abc\""
+            run("t,op\n0,50\n1,abc\n", Some("op")),
+            "in.csv:3: column \"op\": \"abc\" is not a number"
         );
-        let e = replay("t,op\n0\n".as_bytes(), Vec::new(), &mut valve(), Some("op")).unwrap_err();
-        assert!(e
-            .to_string()
-            .starts_with("line 2, column \"op\": missing value"));
-        let e = replay("t,op\n".as_bytes(), Vec::new(), &mut valve(), Some("mv")).unwrap_err();
-        assert!(matches!(e, ReplayError::NoColumn { .. }));
+        assert_eq!(
+            run("op,t\n50,0\ninf,1\n", None),
+            "in.csv:3: column \"op\": \"inf\" is not a finite number"
+        );
+        assert_eq!(
+            run("t,op\n0\n", Some("op")),
+            "in.csv:2: 1 fields, but the header has 2"
+        );
+        assert!(run("t,op\n", Some("mv")).starts_with("in.csv:1: missing required column \"mv\""));
         assert!(matches!(
-            replay("".as_bytes(), Vec::new(), &mut valve(), None).unwrap_err(),
-            ReplayError::Empty
+            replay("".as_bytes(), "in.csv", Vec::new(), &mut valve(), None).unwrap_err(),
+            ReplayError::Csv(CsvError::Empty { .. })
         ));
     }
 }

@@ -13,25 +13,9 @@
 //! taken as integrating and every other loop as self-regulating (the usual assumption for flow,
 //! pressure, temperature and quality loops), unless an override is given.
 
-use super::io::load;
-use super::{diagnose, Design, Diagnosis, DiagnosisConfig, LoopType, Verdict};
+use super::{diagnose, Design, Diagnosis, DiagnosisConfig, LoopData, LoopType, Verdict};
 use serde::Serialize;
 use std::collections::BTreeMap;
-use std::path::Path;
-use thiserror::Error;
-
-/// Why an evaluation could not run.
-#[derive(Debug, Error)]
-pub enum EvalError {
-    /// The manifest could not be read.
-    #[error("{path}: {reason}")]
-    Manifest {
-        /// The manifest path.
-        path: String,
-        /// What is wrong.
-        reason: String,
-    },
-}
 
 /// The manifest columns the evaluation uses.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
@@ -52,103 +36,6 @@ pub struct ManifestRow {
     pub measurement: String,
     /// Non-empty if the file has a known data problem.
     pub data_quality_flag: String,
-}
-
-/// Splits CSV text into records of fields (RFC 4180 quoting: `"a, ""b"""`, newlines inside quotes).
-pub fn parse_csv(text: &str) -> Vec<Vec<String>> {
-    let mut rows = Vec::new();
-    let mut row = Vec::new();
-    let mut field = String::new();
-    let mut quoted = false;
-    let mut chars = text.chars().peekable();
-    while let Some(c) = chars.next() {
-        if quoted {
-            if c == '"' {
-                if chars.peek() == Some(&'"') {
-                    field.push('"');
-                    chars.next();
-                } else {
-                    quoted = false;
-                }
-            } else {
-                field.push(c);
-            }
-            continue;
-        }
-        match c {
-            '"' => quoted = true,
-            ',' => row.push(std::mem::take(&mut field)),
-            '\r' => {}
-            '\n' => {
-                row.push(std::mem::take(&mut field));
-                rows.push(std::mem::take(&mut row));
-            }
-            _ => field.push(c),
-        }
-    }
-    if !field.is_empty() || !row.is_empty() {
-        row.push(field);
-        rows.push(row);
-    }
-    rows
-}
-
-/// Parses `manifest.csv`.
-pub fn parse_manifest(text: &str, origin: &str) -> Result<Vec<ManifestRow>, EvalError> {
-    let rows = parse_csv(text);
-    let err = |reason: String| EvalError::Manifest {
-        path: origin.to_string(),
-        reason,
-    };
-    let header = rows.first().ok_or_else(|| err("empty manifest".into()))?;
-    let col = |name: &str| {
-        header
-            .iter()
-            .position(|h| h.trim() == name)
-            .ok_or_else(|| err(format!("no column {name:?}")))
-    };
-    let c = [
-        col("file")?,
-        col("source")?,
-        col("label")?,
-        col("label_confidence")?,
-        col("loop_group")?,
-        col("loop_type")?,
-        col("measurement")?,
-        col("data_quality_flag")?,
-    ];
-    let mut out = Vec::new();
-    for (i, r) in rows.iter().enumerate().skip(1) {
-        if r.len() == 1 && r[0].trim().is_empty() {
-            continue;
-        }
-        let get = |j: usize| {
-            r.get(c[j])
-                .map(|s| s.trim().to_string())
-                .ok_or_else(|| err(format!("record {}: too few fields", i + 1)))
-        };
-        out.push(ManifestRow {
-            file: get(0)?,
-            source: get(1)?,
-            label: get(2)?,
-            label_confidence: get(3)?,
-            loop_group: get(4)?,
-            loop_type: get(5)?,
-            measurement: get(6)?,
-            data_quality_flag: get(7)?,
-        });
-    }
-    Ok(out)
-}
-
-/// Reads `dir/manifest.csv`.
-pub fn read_manifest(dir: &Path) -> Result<Vec<ManifestRow>, EvalError> {
-    let path = dir.join("manifest.csv");
-    let text = std::fs::read_to_string(&path).map_err(|e| EvalError::Manifest {
-        path: path.display().to_string(),
-        reason: e.to_string(),
-    })?;
-    parse_manifest(&text, &path.display().to_string())
 }
 
 /// The loop type of a manifest row: its `loop_type` if stated, else integrating for level loops
@@ -344,18 +231,20 @@ fn score(source: &str, files: &[&FileResult]) -> Score {
     }
 }
 
-/// Runs the diagnosis on every labelled, unflagged file of `dir` and scores it per source.
+/// Runs the diagnosis on every labelled, unflagged file of the data set in `data_dir` (its
+/// `manifest` rows; `load` reads one file by its manifest name) and scores it per source.
 /// `sources`: the sources to evaluate (empty: all); files of other sources are neither loaded nor
 /// diagnosed, so a held-out source stays unseen. `progress` is called with each file name before
 /// it is diagnosed. `design`: how the verdict is formed (the shipped one by default).
 pub fn evaluate(
-    dir: &Path,
+    data_dir: &str,
+    manifest: Vec<ManifestRow>,
+    mut load: impl FnMut(&str) -> Result<LoopData, String>,
     loop_type_override: Option<LoopType>,
     design: Design,
     sources: &[String],
     mut progress: impl FnMut(&str),
-) -> Result<Evaluation, EvalError> {
-    let manifest = read_manifest(dir)?;
+) -> Evaluation {
     let mut skipped = Vec::new();
     let mut chosen = Vec::new();
     for row in manifest {
@@ -388,7 +277,7 @@ pub fn evaluate(
     let mut files = Vec::new();
     for row in chosen {
         progress(&row.file);
-        let data = match load(&dir.join(&row.file)) {
+        let data = match load(&row.file) {
             Ok(d) => d,
             Err(e) => {
                 skipped.push(Skipped {
@@ -421,14 +310,14 @@ pub fn evaluate(
     }
     let all: Vec<&FileResult> = files.iter().collect();
     scores.push(score("all", &all));
-    Ok(Evaluation {
-        data_dir: dir.display().to_string(),
+    Evaluation {
+        data_dir: data_dir.to_string(),
         loop_type_override,
         design,
         files,
         skipped,
         scores,
-    })
+    }
 }
 
 fn opt(v: Option<f64>) -> String {
@@ -545,12 +434,6 @@ pub fn format_report(ev: &Evaluation, per_file: bool) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn csv_quotes_and_commas() {
-        let r = parse_csv("a,b,c\n1,\"x, \"\"y\"\"\",3\n");
-        assert_eq!(r[1], vec!["1", "x, \"y\"", "3"]);
-    }
 
     #[test]
     fn balanced_accuracy_counts_inconclusive_as_negative() {

@@ -42,10 +42,10 @@ pub mod distribution;
 pub mod ellipse;
 pub mod evaluate;
 pub mod features;
-pub mod io;
 pub mod model;
 pub mod qualitative;
 pub mod report;
+pub mod series;
 pub mod stuck;
 
 use crate::analysis::oscillation::{
@@ -65,6 +65,7 @@ pub use ellipse::ApparentStiction;
 pub use features::{Features, FEATURE_NAMES, N_FEATURES};
 pub use model::{Explanation, Model};
 pub use qualitative::MovementPatterns;
+pub use series::{LoopData, SampleTimeError};
 pub use stuck::StuckPeriods;
 
 /// Longest series the learned design analyses: longer windows are block-averaged down to at most

@@ -1,21 +1,8 @@
-//! Text rendering of diagnoses (`plantsim diagnose`), and the loop-type lookup of the command.
+//! Text rendering of diagnoses (`plantsim diagnose`).
 
-use super::evaluate::{loop_type_of, read_manifest};
 use super::{Diagnosis, LoopType, Vote};
 use crate::compensator::Method;
 use std::fmt::Write;
-use std::path::Path;
-
-/// Loop type of `file` from a `manifest.csv` in its directory, if the file is listed there.
-pub fn manifest_loop_type(file: &Path) -> Option<LoopType> {
-    let dir = file
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = file.file_name()?.to_str()?;
-    let rows = read_manifest(dir).ok()?;
-    rows.iter().find(|r| r.file == name).map(loop_type_of)
-}
 
 fn vote_mark(v: Vote) -> &'static str {
     match v {

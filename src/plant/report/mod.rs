@@ -21,6 +21,7 @@ pub use run::{parse_run_csv, read_run_csv, write_samples_csv, Run, REQUIRED_COLU
 use crate::analysis::{Metrics, Window};
 use crate::compensator::Method;
 use crate::config::{ProcessKind, SimConfig};
+use crate::csv_table::CsvError;
 use crate::paper::PaperReport;
 use crate::sim::Sample;
 use std::path::{Path, PathBuf};
@@ -37,50 +38,9 @@ pub enum ReportError {
         /// The OS error.
         reason: String,
     },
-    /// The CSV has no header line.
-    #[error("{path}: empty file, expected a header line such as \"k,t,sp,pv,op,fk,u,mv\"")]
-    Empty {
-        /// The file.
-        path: String,
-    },
-    /// A required column is not in the header.
-    #[error("{path}:{line}: missing required column \"{column}\" (header: \"{header}\"; a run needs t (or t_s), sp, pv, op)")]
-    MissingColumn {
-        /// The file.
-        path: String,
-        /// Line of the header (1-based).
-        line: usize,
-        /// The missing column.
-        column: String,
-        /// The header as read.
-        header: String,
-    },
-    /// A data row has fewer fields than the header.
-    #[error("{path}:{line}: {got} fields, but the header has {expected}")]
-    FieldCount {
-        /// The file.
-        path: String,
-        /// Line of the row (1-based).
-        line: usize,
-        /// Fields in the header.
-        expected: usize,
-        /// Fields in this row.
-        got: usize,
-    },
-    /// A value that is not a finite number (or a time that does not increase).
-    #[error("{path}:{line}: column \"{column}\": \"{value}\" {reason}")]
-    BadValue {
-        /// The file.
-        path: String,
-        /// Line of the row (1-based).
-        line: usize,
-        /// Column name.
-        column: String,
-        /// The text found.
-        value: String,
-        /// What is wrong with it.
-        reason: String,
-    },
+    /// The run CSV could not be read or has a bad value (the message names file, line, column).
+    #[error(transparent)]
+    Csv(#[from] CsvError),
     /// Fewer than two data rows.
     #[error("{path}: {samples} data row(s); a run needs at least 2")]
     TooShort {
@@ -118,12 +78,8 @@ impl ReportError {
     pub(crate) fn is_data_error(&self) -> bool {
         matches!(
             self,
-            ReportError::Empty { .. }
-                | ReportError::MissingColumn { .. }
-                | ReportError::FieldCount { .. }
-                | ReportError::BadValue { .. }
-                | ReportError::TooShort { .. }
-        )
+            ReportError::Csv(e) if !matches!(e, CsvError::Io { .. })
+        ) || matches!(self, ReportError::TooShort { .. })
     }
 }
 

@@ -1,6 +1,7 @@
 //! A recorded run in column form, read from a run CSV or built from simulated samples.
 
 use super::ReportError;
+use crate::csv_table::{Column, CsvTable};
 use crate::sim::{Sample, CSV_HEADER};
 use std::io::Write;
 use std::path::Path;
@@ -103,112 +104,50 @@ impl Run {
 
 /// Reads a run CSV from `path`; the run is named after the file stem.
 pub fn read_run_csv(path: &Path) -> Result<Run, ReportError> {
-    let origin = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| ReportError::Io {
-        path: origin.clone(),
-        reason: e.to_string(),
-    })?;
     let name = path
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| origin.clone());
-    parse_run_csv(&text, &origin, &name)
+        .unwrap_or_else(|| path.display().to_string());
+    run_of(CsvTable::open(path)?, &name)
 }
 
-fn unquote(s: &str) -> &str {
-    let s = s.trim();
-    s.strip_prefix('"')
-        .and_then(|s| s.strip_suffix('"'))
-        .map(str::trim)
-        .unwrap_or(s)
-}
-
-/// Parses run CSV text. The first line is the header; columns are found by name (case-insensitive,
-/// surrounding quotes and blanks ignored), extra columns are ignored, blank lines are skipped.
-/// `origin` names the source in error messages, `name` becomes [`Run::name`].
+/// Parses run CSV text with the one CSV reader ([`crate::csv_table`]: columns found by name,
+/// case-insensitive, extra columns ignored, quoted fields, blank lines skipped). `origin` names the
+/// source in error messages, `name` becomes [`Run::name`].
 ///
 /// Required: `t` (or `t_s`, `time`), `sp`, `pv`, `op`; optional: `fk`, `u`, `mv`. Every value must be
 /// a finite number and `t` must increase; errors name the line (1-based, the header is line 1) and
 /// the column.
 pub fn parse_run_csv(text: &str, origin: &str, name: &str) -> Result<Run, ReportError> {
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .map(|(i, l)| (i + 1, l.trim_end_matches('\r')));
-    let (header_line, header) = lines
-        .by_ref()
-        .find(|(_, l)| !l.trim().is_empty())
-        .ok_or_else(|| ReportError::Empty {
-            path: origin.to_string(),
-        })?;
-    let names: Vec<String> = header
-        .split(',')
-        .map(|h| unquote(h).to_ascii_lowercase())
+    run_of(CsvTable::from_reader(text.as_bytes(), origin)?, name)
+}
+
+fn run_of<R: std::io::Read>(mut table: CsvTable<R>, name: &str) -> Result<Run, ReportError> {
+    let mut wanted = vec![table.column(&TIME_NAMES)?];
+    for c in &REQUIRED_COLUMNS[1..] {
+        wanted.push(table.column(&[c])?);
+    }
+    let optional: Vec<(&str, Column)> = ["fk", "u", "mv"]
+        .into_iter()
+        .filter_map(|c| table.find(&[c]).map(|col| (c, col)))
         .collect();
-    let find = |n: &str| names.iter().position(|h| h == n);
-    let missing = |column: &str| ReportError::MissingColumn {
-        path: origin.to_string(),
-        line: header_line,
-        column: column.to_string(),
-        header: names.join(","),
-    };
-    let t_idx = TIME_NAMES
-        .iter()
-        .find_map(|n| find(n))
-        .ok_or_else(|| missing("t"))?;
-    let t_name = names[t_idx].clone();
-    let mut wanted: Vec<(String, usize)> = vec![(t_name, t_idx)];
-    for c in ["sp", "pv", "op"] {
-        wanted.push((c.to_string(), find(c).ok_or_else(|| missing(c))?));
-    }
-    for c in ["fk", "u", "mv"] {
-        if let Some(i) = find(c) {
-            wanted.push((c.to_string(), i));
-        }
-    }
+    wanted.extend(optional.iter().map(|(_, col)| col.clone()));
     let mut cols: Vec<Vec<f64>> = vec![Vec::new(); wanted.len()];
-    for (line, l) in lines {
-        if l.trim().is_empty() {
-            continue;
+    while table.next_record()? {
+        for (c, col) in wanted.iter().zip(cols.iter_mut()) {
+            col.push(table.number(c)?);
         }
-        let fields: Vec<&str> = l.split(',').collect();
-        if fields.len() < names.len() {
-            return Err(ReportError::FieldCount {
-                path: origin.to_string(),
-                line,
-                expected: names.len(),
-                got: fields.len(),
-            });
-        }
-        for ((cname, idx), col) in wanted.iter().zip(cols.iter_mut()) {
-            let raw = unquote(fields[*idx]);
-            let bad = |reason: &str| ReportError::BadValue {
-                path: origin.to_string(),
-                line,
-                column: cname.clone(),
-                value: raw.to_string(),
-                reason: reason.to_string(),
-            };
-            if raw.is_empty() {
-                return Err(bad("is empty"));
+        let t = &cols[0];
+        if let [.., prev, v] = t[..] {
+            if v <= prev {
+                let reason = format!("does not increase (previous time {prev})");
+                return Err(table.bad_value(&wanted[0], &reason).into());
             }
-            let v: f64 = raw.parse().map_err(|_| bad("is not a number"))?;
-            if !v.is_finite() {
-                return Err(bad("is not a finite number"));
-            }
-            if *idx == t_idx {
-                if let Some(&prev) = col.last() {
-                    if v <= prev {
-                        return Err(bad(&format!("does not increase (previous time {prev})")));
-                    }
-                }
-            }
-            col.push(v);
         }
     }
     if cols[0].len() < 2 {
         return Err(ReportError::TooShort {
-            path: origin.to_string(),
+            path: table.path().to_string(),
             samples: cols[0].len(),
         });
     }
@@ -217,7 +156,7 @@ pub fn parse_run_csv(text: &str, origin: &str, name: &str) -> Result<Run, Report
     let (t, sp, pv, op) = (next(), next(), next(), next());
     let mut run = Run {
         name: name.to_string(),
-        source: origin.to_string(),
+        source: table.path().to_string(),
         t,
         sp,
         pv,
@@ -226,8 +165,8 @@ pub fn parse_run_csv(text: &str, origin: &str, name: &str) -> Result<Run, Report
         u: None,
         mv: None,
     };
-    for ((cname, _), col) in wanted[4..].iter().zip(cols) {
-        match cname.as_str() {
+    for ((cname, _), col) in optional.iter().zip(cols) {
+        match *cname {
             "fk" => run.fk = Some(col),
             "u" => run.u = Some(col),
             _ => run.mv = Some(col),
@@ -335,7 +274,10 @@ mod tests {
 
     #[test]
     fn empty_file_and_single_row_are_errors() {
-        assert!(matches!(parse("\n\n"), Err(ReportError::Empty { .. })));
+        assert!(matches!(
+            parse("\n\n"),
+            Err(ReportError::Csv(crate::csv_table::CsvError::Empty { .. }))
+        ));
         let e = parse("t,sp,pv,op\n0,0,1,50\n").unwrap_err();
         assert_eq!(
             e.to_string(),
