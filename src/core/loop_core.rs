@@ -21,7 +21,8 @@ pub enum Quality {
     BadInput = 2,
     /// Compensation bypassed (shutdown or operator): u = OP.
     Bypass = 3,
-    // 4 is the gateway's `no_command` (`gateway::state::QUALITY_NO_COMMAND`), never sent here.
+    // 4 is the gateway's `no_command` (`stictiond_wire::ipc::quality_code::NO_COMMAND`), never
+    // sent here.
     /// The compensator produced a non-finite or out-of-span f_k or u (a fault inside the
     /// daemon, e.g. a parameter that overflows): pass-through of this sample's OP.
     BadOutput = 5,

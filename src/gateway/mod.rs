@@ -27,7 +27,6 @@ pub mod opcua;
 pub mod pki;
 pub mod state;
 
-use stictiond_core::loop_core;
 use stictiond_shell::logging;
 use stictiond_wire::ipc;
 

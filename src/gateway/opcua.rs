@@ -29,9 +29,9 @@
 
 use super::access::{escape, verify_password, LoginGuard, Verdict, DUMMY_HASH};
 use super::front::{Front, FrontOptions, FrontStats, Peer, Peers};
-use super::state::{State, QUALITY_NO_COMMAND};
+use super::state::State;
 use crate::config::{GatewayLoop, OpcUaConfig};
-use crate::ipc::{method_code, monotonic_ns};
+use crate::ipc::{method_name_of, monotonic_ns, quality_code};
 use opcua::crypto::SecurityPolicy;
 use opcua::nodes::{ObjectBuilder, VariableBuilder};
 use opcua::server::address_space::AccessLevel;
@@ -61,12 +61,12 @@ pub const NAMESPACE_URI: &str = "urn:stictiond:gateway";
 /// multiple_publishers → BadConfigurationError.
 pub fn status_of(quality: u8) -> StatusCode {
     match quality {
-        0 => StatusCode::Good,
-        1 => StatusCode::UncertainLastUsableValue,
-        3 => StatusCode::UncertainSubstituteValue,
-        QUALITY_NO_COMMAND => StatusCode::BadNoCommunication,
-        5 => StatusCode::BadInternalError,
-        6 => StatusCode::BadConfigurationError,
+        quality_code::GOOD => StatusCode::Good,
+        quality_code::STALE_INPUT => StatusCode::UncertainLastUsableValue,
+        quality_code::BYPASS => StatusCode::UncertainSubstituteValue,
+        quality_code::NO_COMMAND => StatusCode::BadNoCommunication,
+        quality_code::BAD_OUTPUT => StatusCode::BadInternalError,
+        quality_code::MULTIPLE_PUBLISHERS => StatusCode::BadConfigurationError,
         _ => StatusCode::Bad,
     }
 }
@@ -74,29 +74,19 @@ pub fn status_of(quality: u8) -> StatusCode {
 /// The quality code a `Quality` status code stands for (inverse of [`status_of`]).
 pub fn quality_of_status(s: StatusCode) -> u8 {
     if s == StatusCode::Good {
-        0
+        quality_code::GOOD
     } else if s == StatusCode::UncertainLastUsableValue {
-        1
+        quality_code::STALE_INPUT
     } else if s == StatusCode::UncertainSubstituteValue {
-        3
+        quality_code::BYPASS
     } else if s == StatusCode::BadNoCommunication {
-        QUALITY_NO_COMMAND
+        quality_code::NO_COMMAND
     } else if s == StatusCode::BadInternalError {
-        5
+        quality_code::BAD_OUTPUT
     } else if s == StatusCode::BadConfigurationError {
-        6
+        quality_code::MULTIPLE_PUBLISHERS
     } else {
-        2
-    }
-}
-
-/// Name of a method code.
-pub fn method_name(code: u8) -> &'static str {
-    match code {
-        method_code::KNOCKER => "knocker",
-        method_code::SINUSOID => "sinusoid",
-        method_code::CONSTANT_REINFORCEMENT => "constant_reinforcement",
-        _ => "none",
+        quality_code::BAD_INPUT
     }
 }
 
@@ -616,7 +606,7 @@ fn populate(
             ("Command", |v| v.u.into()),
             ("CompensationTerm", |v| v.fk.into()),
             ("Quality", |v| Variant::StatusCode(status_of(v.quality))),
-            ("Method", |v| method_name(v.method).into()),
+            ("Method", |v| method_name_of(v.method).into()),
             ("Enabled", |v| (v.enabled != 0).into()),
             ("Heartbeat", |v| v.heartbeat.into()),
             ("OpSeq", |v| v.op_seq.into()),
@@ -679,20 +669,18 @@ mod tests {
         assert!(status_of(1).is_uncertain());
         assert!(status_of(3).is_uncertain());
         assert!(status_of(2).is_bad());
-        assert!(status_of(QUALITY_NO_COMMAND).is_bad());
+        assert!(status_of(quality_code::NO_COMMAND).is_bad());
         assert!(status_of(200).is_bad());
-        for q in [0, 1, 2, 3, QUALITY_NO_COMMAND, 5, 6] {
+        for q in [0, 1, 2, 3, quality_code::NO_COMMAND, 5, 6] {
             assert_eq!(quality_of_status(status_of(q)), q);
         }
-        for q in crate::loop_core::Quality::ALL {
+        for q in stictiond_core::loop_core::Quality::ALL {
             let code = q as u8;
             assert_eq!(quality_of_status(status_of(code)), code, "{}", q.name());
             assert_eq!(
                 status_of(code).is_good(),
-                q == crate::loop_core::Quality::Good
+                q == stictiond_core::loop_core::Quality::Good
             );
-            assert_eq!(crate::state::quality_name(code), q.name());
         }
-        assert_eq!(method_name(method_code::SINUSOID), "sinusoid");
     }
 }

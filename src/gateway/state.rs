@@ -9,16 +9,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender};
 use std::sync::Mutex;
 
-pub use crate::ipc::QUALITY_NO_COMMAND;
-
-/// Name of a quality code as shown to people (`no_command` for [`QUALITY_NO_COMMAND`]).
-pub fn quality_name(q: u8) -> &'static str {
-    if q == QUALITY_NO_COMMAND {
-        "no_command"
-    } else {
-        crate::loop_core::Quality::from_u8(q).name()
-    }
-}
+use crate::ipc::quality_code::NO_COMMAND as QUALITY_NO_COMMAND;
 
 /// A configured loop.
 #[derive(Debug, Clone, PartialEq, Eq)]

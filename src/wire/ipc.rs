@@ -82,6 +82,17 @@ pub mod method_code {
     pub const CONSTANT_REINFORCEMENT: u8 = 3;
 }
 
+/// The configuration name of a method code (`none` for an unknown code), the name
+/// [`crate::compensator::Method::name`] gives the method.
+pub fn method_name_of(code: u8) -> &'static str {
+    match code {
+        method_code::KNOCKER => "knocker",
+        method_code::SINUSOID => "sinusoid",
+        method_code::CONSTANT_REINFORCEMENT => "constant_reinforcement",
+        _ => "none",
+    }
+}
+
 /// Wire code of a method.
 pub fn method_code_of(m: &crate::compensator::Method) -> u8 {
     use crate::compensator::Method;
@@ -215,11 +226,41 @@ pub const OP_READY: &str = "op/ready";
 /// The event service (under the namespace) the daemon notifies after each command batch.
 pub const CMD_READY: &str = "cmd/ready";
 
-/// Quality shown by the gateway (Modbus register, OPC UA status) when no command from the daemon
-/// answers its OP within `gateway.command_timeout_ms` (daemon dead, not started, not serving the
-/// loop, or not commanding it because it never had a usable OP). The other values are the wire
-/// codes of `stictiond_core::loop_core::Quality` (0–3, 5, 6), which never uses 4.
-pub const QUALITY_NO_COMMAND: u8 = 4;
+/// Quality codes on the wire ([`Command::quality`], the gateway's Modbus register and OPC UA
+/// status): the daemon's `stictiond_core::loop_core::Quality` values, and the gateway's
+/// [`NO_COMMAND`](quality_code::NO_COMMAND), which the daemon never sends.
+pub mod quality_code {
+    use stictiond_core::loop_core::Quality;
+
+    /// [`Quality::Good`].
+    pub const GOOD: u8 = Quality::Good as u8;
+    /// [`Quality::StaleInput`].
+    pub const STALE_INPUT: u8 = Quality::StaleInput as u8;
+    /// [`Quality::BadInput`] (also what an unknown code reads as).
+    pub const BAD_INPUT: u8 = Quality::BadInput as u8;
+    /// [`Quality::Bypass`].
+    pub const BYPASS: u8 = Quality::Bypass as u8;
+    /// [`Quality::BadOutput`].
+    pub const BAD_OUTPUT: u8 = Quality::BadOutput as u8;
+    /// [`Quality::MultiplePublishers`].
+    pub const MULTIPLE_PUBLISHERS: u8 = Quality::MultiplePublishers as u8;
+    /// Shown by the gateway when no command from the daemon answers its OP within
+    /// `gateway.command_timeout_ms` (daemon dead, not started, not serving the loop, or not
+    /// commanding it because it never had a usable OP).
+    pub const NO_COMMAND: u8 = 4;
+
+    // NO_COMMAND is none of the daemon's codes.
+    const _: () = {
+        let mut i = 0;
+        while i < Quality::ALL.len() {
+            assert!(Quality::ALL[i] as u8 != NO_COMMAND);
+            i += 1;
+        }
+    };
+}
+
+/// [`quality_code::NO_COMMAND`], by its older name.
+pub use quality_code::NO_COMMAND as QUALITY_NO_COMMAND;
 
 /// The event service (under the namespace) that control clients notify after sending a request,
 /// so the daemon's control thread can sleep until one comes.
@@ -614,6 +655,29 @@ pub fn remove_prefix_files_in(prefix: &str, root_path: Option<&std::path::Path>)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn method_codes_name_the_methods_as_configuration_does() {
+        use crate::compensator::Method;
+        for m in [
+            Method::None,
+            Method::Knocker {
+                amplitude: 1.0,
+                pulse_width: 2,
+                pulse_interval: 5,
+            },
+            Method::Sinusoid {
+                amplitude: 1.0,
+                omega: None,
+                multiplier: None,
+                period: Some(30.0),
+            },
+            Method::ConstantReinforcement { amplitude: 1.0 },
+        ] {
+            assert_eq!(method_name_of(method_code_of(&m)), m.name());
+        }
+        assert_eq!(method_name_of(200), "none");
+    }
 
     #[test]
     fn control_request_round_trips_body() {
