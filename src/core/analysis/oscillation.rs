@@ -126,15 +126,6 @@ pub struct Estimate {
 }
 
 impl Estimate {
-    /// Standard error of the mean, `std / √n`.
-    pub fn std_error(&self) -> f64 {
-        if self.n == 0 {
-            f64::NAN
-        } else {
-            self.std / (self.n as f64).sqrt()
-        }
-    }
-
     /// The estimate multiplied by `k` (unit conversion).
     pub fn scaled(self, k: f64) -> Estimate {
         Estimate {
