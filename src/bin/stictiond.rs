@@ -238,8 +238,8 @@ fn status(target: &Target, json: bool) -> Result<(), Failure> {
         println!("{answer}");
         return Ok(());
     }
-    let v: serde_json::Value =
+    let report: stictiond::daemon::status::StatusReport =
         serde_json::from_str(&answer).map_err(|e| fail(format!("bad answer from daemon: {e}")))?;
-    print!("{}", stictiond::daemon::control::format_status(&v));
+    print!("{}", stictiond::daemon::control::format_status(&report));
     Ok(())
 }

@@ -42,10 +42,10 @@
 use crate::compensator::Method;
 use crate::config::{AutoApply, AutoConfig};
 use crate::diagnosis::{self, Diagnosis, Verdict, Vote};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Where the supervisor of one loop is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum AutoState {
     /// Compensation off; diagnosing the loop every `assess_every` samples.
@@ -88,7 +88,7 @@ impl AutoState {
 }
 
 /// Why the supervisor is where it is (the last thing that decided).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum AutoReason {
     /// The diagnosis window is not full yet.
@@ -158,7 +158,7 @@ impl AutoReason {
 
 /// Why the last assessment saw no oscillation, from the diagnosis's oscillation gate (the ACF
 /// regularity test of Thornhill et al. 2003, docs/diagnosis.md).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum NoOscillation {
     /// Too few periods in the window: the ACF has too few zero crossings to read a period from.
@@ -198,7 +198,7 @@ impl NoOscillation {
 pub const KNOCKER_PULSES_PER_PERIOD: f64 = 40.0;
 
 /// What one assessment found, in the units of the diagnosis (s, % and PV units). No heap data.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Evidence {
     /// The verdict.
     pub verdict: Verdict,
@@ -401,7 +401,7 @@ pub struct AutoEvent {
 }
 
 /// Auto mode of one loop as shown by `stictiond status` (`loops[i].auto`). No heap data.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AutoStatus {
     /// State.
     pub state: AutoState,

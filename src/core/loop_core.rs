@@ -6,10 +6,10 @@
 
 use crate::compensator::{Compensator, Method};
 use crate::valve::Span;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Quality of a valve command, as published to the plant.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 #[repr(u8)]
 pub enum Quality {
@@ -68,7 +68,7 @@ impl Quality {
 }
 
 /// Commands per quality (status).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct QualityCounts {
     /// `good`.
     pub good: u64,
@@ -112,7 +112,7 @@ pub struct Decision {
 }
 
 /// Event counters of one loop (monotonic).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Counters {
     /// OP samples accepted.
     pub samples: u64,

@@ -1,7 +1,7 @@
 //! The control thread: serves `stictiond status` and `stictiond ctl` over iceoryx2 request-response,
 //! off the tick thread. Status is read from the shared snapshot; changes go to the tick thread's inbox.
 
-use super::engine::ControlMsg;
+use super::engine::{ControlMsg, LoopStatus};
 use super::status::{Shared, StatusReport, Summary};
 use super::tick::TickMsg;
 use crate::compensator::Method;
@@ -12,6 +12,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::SyncSender;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use stictiond_core::auto_machine::{AutoReason, AutoStatus, NoOscillation};
 use tracing::{debug, warn};
 
 /// A control command as sent by `stictiond ctl` (JSON body of a CONTROL request).
@@ -58,7 +59,7 @@ pub(crate) fn status_report(shared: &Mutex<Shared>, info: &StaticInfo) -> Status
     let now = crate::ipc::monotonic_ns();
     StatusReport {
         pid: std::process::id(),
-        version: env!("CARGO_PKG_VERSION"),
+        version: env!("CARGO_PKG_VERSION").to_string(),
         tick_period_ms: if s.tick_period_ms > 0.0 {
             s.tick_period_ms
         } else {
@@ -366,75 +367,81 @@ fn request_once(
     }
 }
 
-fn us(v: &serde_json::Value) -> String {
-    v.as_f64()
-        .map(|ns| format!("{:.1}", ns / 1e3))
-        .unwrap_or_else(|| "-".into())
+fn us(ns: f64) -> String {
+    num(ns / 1e3, 1)
 }
 
-/// A JSON value as plain text (strings without quotes, null as "-"), for padding in tables.
-fn txt(v: &serde_json::Value) -> String {
-    match v {
-        serde_json::Value::String(s) => s.clone(),
-        serde_json::Value::Null => "-".into(),
-        other => other.to_string(),
+/// A number with `digits` decimals, "-" if it is not finite (the JSON of the report has null).
+fn num(x: f64, digits: usize) -> String {
+    if x.is_finite() {
+        format!("{x:.digits$}")
+    } else {
+        "-".into()
     }
 }
 
-fn num(v: &serde_json::Value, digits: usize) -> String {
-    match v.as_f64() {
-        Some(x) => format!("{x:.digits$}"),
-        None => "-".into(),
+/// [`num`] of an optional number ("-" if absent).
+fn opt(x: Option<f64>, digits: usize) -> String {
+    num(x.unwrap_or(f64::NAN), digits)
+}
+
+/// A finite number, `None` otherwise (what the JSON of the report reads as a number).
+fn finite(x: Option<f64>) -> Option<f64> {
+    x.filter(|v| v.is_finite())
+}
+
+/// The name serde gives a unit variant (as in the JSON of the report: `no_stiction`, `event`).
+fn serde_name<T: Serialize>(v: &T) -> String {
+    match serde_json::to_value(v) {
+        Ok(serde_json::Value::String(s)) => s,
+        _ => "?".into(),
     }
 }
 
-/// Renders a status report (as JSON value) as the human table of `stictiond status`.
-pub fn format_status(v: &serde_json::Value) -> String {
+/// Renders a status report as the human table of `stictiond status`.
+pub fn format_status(r: &StatusReport) -> String {
     use std::fmt::Write as _;
     let mut s = String::new();
-    let t = &v["tick"];
+    let t = &r.tick;
     let _ = writeln!(
         s,
         "stictiond {} pid {}  tick {} ms ({})  uptime {:.0} s  ticks {}  overruns {} (missed periods {})  rss {}  log lines dropped {}",
-        v["version"].as_str().unwrap_or("?"),
-        txt(&v["pid"]),
-        num(&v["tick_period_ms"], 3),
-        v["trigger"].as_str().unwrap_or("?"),
-        v["uptime_s"].as_f64().unwrap_or(0.0),
-        txt(&t["ticks"]),
-        txt(&t["overruns"]),
-        txt(&t["missed_periods"]),
-        v["resident_bytes"].as_u64().map(|b| format!("{:.1} MiB", b as f64 / 1048576.0)).unwrap_or_else(|| "-".into()),
-        txt(&v["log_lines_dropped"]),
+        r.version,
+        r.pid,
+        num(r.tick_period_ms, 3),
+        serde_name(&r.trigger),
+        r.uptime_s,
+        t.ticks,
+        t.overruns,
+        t.missed_periods,
+        r.resident_bytes.map(|b| format!("{:.1} MiB", b as f64 / 1048576.0)).unwrap_or_else(|| "-".into()),
+        r.log_lines_dropped,
     );
     let _ = writeln!(
         s,
         "{:<16} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
         "[µs]", "count", "min", "avg", "p50", "p99", "p99.9", "max"
     );
-    for (name, key) in [
-        ("wake-up latency", "latency"),
-        ("tick execution", "exec"),
-        ("OP → command", "op_to_cmd"),
+    for (name, h) in [
+        ("wake-up latency", &r.latency),
+        ("tick execution", &r.exec),
+        ("OP → command", &r.op_to_cmd),
     ] {
-        let h = &v[key];
         let _ = writeln!(
             s,
             "{:<16} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
             name,
-            txt(&h["count"]),
-            us(&h["min_ns"]),
-            us(&h["avg_ns"]),
-            us(&h["p50_ns"]),
-            us(&h["p99_ns"]),
-            us(&h["p999_ns"]),
-            us(&h["max_ns"])
+            h.count,
+            us(h.min_ns as f64),
+            us(h.avg_ns),
+            us(h.p50_ns as f64),
+            us(h.p99_ns as f64),
+            us(h.p999_ns as f64),
+            us(h.max_ns as f64)
         );
     }
-    if let Some(rt) = v["realtime"].as_array() {
-        for r in rt {
-            let _ = writeln!(s, "realtime: {}", r.as_str().unwrap_or(""));
-        }
+    for line in &r.realtime {
+        let _ = writeln!(s, "realtime: {line}");
     }
     let _ = writeln!(
         s,
@@ -454,99 +461,92 @@ pub fn format_status(v: &serde_json::Value) -> String {
         "seq!",
         "stale"
     );
-    for l in v["loops"].as_array().map(|a| a.as_slice()).unwrap_or(&[]) {
-        let c = &l["counters"];
-        let bad = c["non_finite"].as_u64().unwrap_or(0) + c["out_of_range"].as_u64().unwrap_or(0);
-        let seq_anom =
-            c["seq_backwards"].as_u64().unwrap_or(0) + l["repeats"].as_u64().unwrap_or(0);
+    for l in &r.loops {
+        let c = &l.counters;
         let _ = writeln!(
             s,
             "{:>6} {:<12} {:<22} {:>3} {:>10} {:>8} {:>8} {:>7} {:<11} {:>5} {:>8} {:>6} {:>6} {:>6}",
-            txt(&l["id"]),
-            l["name"].as_str().unwrap_or(""),
-            l["method"].as_str().unwrap_or(""),
-            if l["enabled"].as_bool().unwrap_or(false) { "on" } else { "off" },
-            l["last_seq"].as_u64().map(|x| x.to_string()).unwrap_or_else(|| "-".into()),
-            num(&l["last_op"], 3),
-            num(&l["last_u"], 3),
-            num(&l["last_fk"], 3),
-            l["quality"].as_str().unwrap_or("-"),
-            txt(&l["ticks_since_sample"]),
-            txt(&c["samples"]),
-            bad,
-            seq_anom,
-            txt(&l["stale_events"]),
+            l.id,
+            l.name,
+            l.method,
+            if l.enabled { "on" } else { "off" },
+            l.last_seq.map(|x| x.to_string()).unwrap_or_else(|| "-".into()),
+            num(l.last_op, 3),
+            num(l.last_u, 3),
+            num(l.last_fk, 3),
+            l.quality.map_or("-", |q| q.name()),
+            l.ticks_since_sample,
+            c.samples,
+            c.non_finite + c.out_of_range,
+            c.seq_backwards + l.repeats,
+            l.stale_events,
         );
     }
-    for l in v["loops"].as_array().map(|a| a.as_slice()).unwrap_or(&[]) {
-        if l["auto"].is_object() {
-            let _ = writeln!(s, "{}", format_auto(l));
+    for l in &r.loops {
+        if let Some(a) = &l.auto {
+            let _ = writeln!(s, "{}", format_auto(l, a));
         }
     }
     s
 }
 
 /// One line about a loop's auto mode: state (reason), parameters, verdict, before → after.
-fn format_auto(l: &serde_json::Value) -> String {
-    let a = &l["auto"];
+fn format_auto(l: &LoopStatus, a: &AutoStatus) -> String {
     let mut line = format!(
         "auto {:>4} {:<12} {} ({})  apply {}",
-        l["id"].as_u64().map(|x| x.to_string()).unwrap_or_default(),
-        l["name"].as_str().unwrap_or(""),
-        a["state"].as_str().unwrap_or("?"),
-        a["reason"].as_str().unwrap_or("?"),
-        a["apply"].as_str().unwrap_or("?"),
+        l.id,
+        l.name,
+        a.state.name(),
+        a.reason.name(),
+        a.apply.name(),
     );
-    let p = &a["params"];
-    match p["method"].as_str() {
-        Some("knocker") => line.push_str(&format!(
-            "  a={} tau={} hk={}",
-            num(&p["amplitude"], 3),
-            p["pulse_width"],
-            p["pulse_interval"]
+    match &a.params {
+        Some(Method::Knocker {
+            amplitude,
+            pulse_width,
+            pulse_interval,
+        }) => line.push_str(&format!(
+            "  a={} tau={pulse_width} hk={pulse_interval}",
+            num(*amplitude, 3),
         )),
-        Some("sinusoid") => {
-            let omega = match (
-                p["omega"].as_f64(),
-                p["multiplier"].as_f64(),
-                p["period"].as_f64(),
-            ) {
+        Some(Method::Sinusoid {
+            amplitude,
+            omega,
+            multiplier,
+            period,
+        }) => {
+            let omega = match (finite(*omega), finite(*multiplier), finite(*period)) {
                 (Some(w), _, _) => format!("{w:.4}"),
                 (None, Some(m), Some(t)) => format!("{:.4}", m * std::f64::consts::TAU / t),
                 _ => "-".into(),
             };
-            line.push_str(&format!("  A={} omega={omega}", num(&p["amplitude"], 3)));
+            line.push_str(&format!("  A={} omega={omega}", num(*amplitude, 3)));
         }
         _ => {}
     }
-    let verdict = a["verdict"].as_str().unwrap_or("-");
-    let score = &a["evidence"]["score"];
-    let score = if score.is_number() {
-        format!("score {}, ", num(score, 2))
-    } else {
-        String::new()
+    let verdict = a.verdict.map_or("-".into(), |v| serde_name(&v));
+    let score = match finite(a.evidence.and_then(|e| e.score)) {
+        Some(x) => format!("score {}, ", num(x, 2)),
+        None => String::new(),
     };
     line.push_str(&format!(
         "  verdict {verdict} ({score}assessments {}, confirmed {})",
-        a["assessments"], a["confirmations"]
+        a.assessments, a.confirmations
     ));
-    if a["period_s"].is_number() {
-        line.push_str(&format!("  T {} s", num(&a["period_s"], 1)));
+    if let Some(t) = finite(a.period_s) {
+        line.push_str(&format!("  T {} s", num(t, 1)));
     }
-    if a["pv_amp_before"].is_number() {
+    if finite(a.pv_amp_before).is_some() {
         line.push_str(&format!(
             "  PV amp {} -> {}  travel {} -> {} %/sample",
-            num(&a["pv_amp_before"], 3),
-            num(&a["pv_amp_after"], 3),
-            num(&a["travel_before"], 3),
-            num(&a["travel_after"], 3)
+            opt(a.pv_amp_before, 3),
+            opt(a.pv_amp_after, 3),
+            opt(a.travel_before, 3),
+            opt(a.travel_after, 3)
         ));
     }
-    line.push_str(&format!(
-        "  trials {} rejected {}",
-        a["trials"], a["rejections"]
-    ));
-    if let Some(left) = a["samples_left"].as_u64() {
+    line.push_str(&format!("  trials {} rejected {}", a.trials, a.rejections));
+    if let Some(left) = a.samples_left {
         line.push_str(&format!("  ({left} samples left)"));
     }
     if let Some(why) = why_not_confirmed(a) {
@@ -559,29 +559,29 @@ fn format_auto(l: &serde_json::Value) -> String {
 /// Why an observing auto loop has not switched on yet, in words (from the status fields the
 /// window rule and the diagnosis left: `window`, `window_needed`, `max_window`, `samples`,
 /// `period_seen_s`, `no_oscillation`). `None` when the reason says it all.
-fn why_not_confirmed(a: &serde_json::Value) -> Option<String> {
-    let period = a["period_seen_s"].as_f64();
-    let needed = a["window_needed"].as_u64();
-    let window = a["window"].as_u64();
-    let max = a["max_window"].as_u64().unwrap_or(0);
-    let samples = a["samples"].as_u64().unwrap_or(0);
+fn why_not_confirmed(a: &AutoStatus) -> Option<String> {
+    let period = finite(a.period_seen_s);
+    let (needed, window, max, samples) = (a.window_needed, a.window, a.max_window, a.samples);
     let must_hold = |t: f64, n: u64| format!("period ≈ {t:.0} s: window must hold ≥ {n} samples");
-    match a["reason"].as_str()? {
-        "filling_window" => Some(format!("filling the window: {samples} samples so far")),
-        "window_too_short" => Some(format!("{} (has {})", must_hold(period?, needed?), window?)),
-        "period_too_long" => Some(format!(
+    match a.reason {
+        AutoReason::FillingWindow => Some(format!("filling the window: {samples} samples so far")),
+        AutoReason::WindowTooShort => {
+            Some(format!("{} (has {})", must_hold(period?, needed?), window?))
+        }
+        AutoReason::PeriodTooLong => Some(format!(
             "{}, more than max_window = {max}",
             must_hold(period?, needed?)
         )),
-        "no_oscillation" => {
-            let why = match a["no_oscillation"].as_str()? {
-                "too_few_periods" => "too few periods".to_string(),
-                "irregular" => format!(
+        AutoReason::NoOscillation => {
+            let why = match a.no_oscillation? {
+                NoOscillation::TooFewPeriods => "too few periods".to_string(),
+                NoOscillation::Irregular => format!(
                     "irregular (regularity r = {} ≤ 1)",
-                    num(&a["evidence"]["regularity"], 2)
+                    opt(a.evidence.and_then(|e| e.regularity), 2)
                 ),
-                "buried_in_noise" => "buried in noise (ACF at one period not significant)".into(),
-                other => other.to_string(),
+                NoOscillation::BuriedInNoise => {
+                    "buried in noise (ACF at one period not significant)".into()
+                }
             };
             let grows = if window? < max {
                 format!("; the window grows to {max}")
@@ -594,5 +594,76 @@ fn why_not_confirmed(a: &serde_json::Value) -> Option<String> {
             ))
         }
         _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::Engine;
+
+    /// A report as the daemon serves it (a fresh engine: NaN OPs, no quality yet, one auto loop
+    /// filling its window), read back by the client and rendered.
+    #[test]
+    fn status_table_renders_from_the_report_the_client_reads_back() {
+        let text = "[daemon]\ntrigger = \"event\"\n\
+                    [[loop]]\nid = 7\nname = \"FIC-7\"\n\
+                    compensator = { method = \"knocker\", amplitude = 1.5, pulse_width = 2, pulse_interval = 5 }\n\
+                    [[loop]]\nid = 8\nname = \"LIC-8\"\n[loop.auto]\n";
+        let cfg = crate::config::parse(text, "test").unwrap();
+        let mut loops = Vec::new();
+        Engine::new(&cfg).status_into(&mut loops);
+        let report = StatusReport {
+            pid: 42,
+            version: "9.9.9".into(),
+            tick_period_ms: 10.0,
+            trigger: Trigger::Event,
+            uptime_s: 12.4,
+            snapshot_age_s: f64::NAN,
+            tick: Default::default(),
+            latency: Summary::default(),
+            exec: Summary::default(),
+            op_to_cmd: Summary::default(),
+            engine: Default::default(),
+            realtime: vec!["SCHED_FIFO 80: ok".into()],
+            resident_bytes: Some(3 << 20),
+            log_lines_dropped: 2,
+            loops,
+        };
+        let json = serde_json::to_string(&report).unwrap();
+        let back: StatusReport = serde_json::from_str(&json).unwrap();
+        assert_eq!(serde_json::to_string(&back).unwrap(), json, "round trip");
+        assert!(back.snapshot_age_s.is_nan() && back.loops[0].last_op.is_nan());
+        let table = format_status(&back);
+        let lines: Vec<&str> = table.lines().collect();
+        assert!(
+            lines[0].starts_with("stictiond 9.9.9 pid 42  tick 10.000 ms (event)  uptime 12 s")
+                && lines[0].ends_with("rss 3.0 MiB  log lines dropped 2"),
+            "{table}"
+        );
+        assert!(lines.contains(&"realtime: SCHED_FIFO 80: ok"), "{table}");
+        let row = lines.iter().find(|l| l.contains("FIC-7")).unwrap();
+        let cells: Vec<&str> = row.split_whitespace().collect();
+        // loop name method on seq OP u fk quality age samples bad seq! stale (no OP yet: NaN, "-")
+        assert_eq!(
+            cells,
+            [
+                "7", "FIC-7", "knocker", "on", "-", "-", "0.000", "0.000", "-", "0", "0", "0", "0",
+                "0"
+            ],
+            "{table}"
+        );
+        let auto: Vec<&str> = lines
+            .iter()
+            .copied()
+            .filter(|l| l.starts_with("auto "))
+            .collect();
+        assert_eq!(auto.len(), 1, "{table}");
+        assert!(
+            auto[0].starts_with("auto    8 LIC-8        observing (filling_window)  apply knocker")
+                && auto[0].contains("verdict - (assessments 0, confirmed 0)")
+                && auto[0].ends_with("why: filling the window: 0 samples so far"),
+            "{table}"
+        );
     }
 }

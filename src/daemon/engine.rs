@@ -9,7 +9,7 @@ use crate::compensator::Method;
 use crate::config::{DaemonConfig, LoopConfig};
 use crate::ipc::{method_code_of, Command, OpSample};
 use crate::loop_core::{Counters, Decision, LoopCore, Quality, QualityCounts};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use stictiond_core::auto_machine::{Action, AutoEvent, AutoEventKind, AutoState, AutoStatus, Step};
 
@@ -67,7 +67,7 @@ pub struct LoopEvent {
 pub(crate) const AUTO_ASSESSMENTS_PER_TICK: u32 = 1;
 
 /// Status of one loop, as shown by `stictiond status`.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct LoopStatus {
     /// Loop id.
     pub id: u32,
@@ -79,11 +79,14 @@ pub struct LoopStatus {
     pub enabled: bool,
     /// Seq of the last sample received.
     pub last_seq: Option<u64>,
-    /// Last OP received, %.
+    /// Last OP received, % (NaN, JSON null, before the first).
+    #[serde(deserialize_with = "super::status::f64_or_nan")]
     pub last_op: f64,
     /// Last command, %.
+    #[serde(deserialize_with = "super::status::f64_or_nan")]
     pub last_u: f64,
     /// Last compensation term, %.
+    #[serde(deserialize_with = "super::status::f64_or_nan")]
     pub last_fk: f64,
     /// Quality of the last command (`None`: no command published yet, the loop never had a
     /// usable OP).
@@ -103,7 +106,7 @@ pub struct LoopStatus {
     /// Commands published per quality.
     pub quality_counts: QualityCounts,
     /// Auto mode (loops with `[loop.auto]` only).
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub auto: Option<AutoStatus>,
 }
 
@@ -268,7 +271,7 @@ fn new_loop(cfg: &LoopConfig, position: usize) -> (LoopHot, LoopCold) {
 }
 
 /// Counters for the whole daemon.
-#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
 pub struct EngineCounters {
     /// Samples for loop ids this daemon does not serve.
     pub unknown_loop: u64,

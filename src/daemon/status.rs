@@ -3,7 +3,7 @@
 
 use super::engine::{EngineCounters, LoopStatus};
 use hdrhistogram::Histogram;
-use serde::Serialize;
+use serde::{Deserialize, Deserializer, Serialize};
 
 /// Highest value the histograms track, ns (100 s); larger values are recorded as this.
 pub(crate) const HISTOGRAM_HIGHEST_NS: u64 = 100_000_000_000;
@@ -114,13 +114,14 @@ impl TickTimings {
 }
 
 /// Percentile summary of a histogram, ns.
-#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
 pub struct Summary {
     /// Number of values.
     pub count: u64,
     /// Smallest, ns.
     pub min_ns: u64,
     /// Mean, ns.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub avg_ns: f64,
     /// Median, ns.
     pub p50_ns: u64,
@@ -151,7 +152,7 @@ impl Summary {
 }
 
 /// Tick counters.
-#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
 pub struct TickCounters {
     /// Ticks run.
     pub ticks: u64,
@@ -208,20 +209,22 @@ impl Default for Shared {
     }
 }
 
-/// The daemon's status as served to `stictiond status`.
-#[derive(Debug, Clone, Serialize)]
-pub(crate) struct StatusReport {
+/// The daemon's status as served to `stictiond status` (JSON), and as the client reads it back to
+/// render its table ([`crate::control::format_status`]).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StatusReport {
     /// Process id.
     pub pid: u32,
     /// Daemon version.
-    pub version: &'static str,
+    pub version: String,
     /// Tick period, ms.
     pub tick_period_ms: f64,
     /// Trigger mode.
     pub trigger: crate::config::Trigger,
     /// Seconds since the daemon started.
     pub uptime_s: f64,
-    /// Age of the snapshot, s.
+    /// Age of the snapshot, s (NaN, JSON null, before the first snapshot).
+    #[serde(deserialize_with = "f64_or_nan")]
     pub snapshot_age_s: f64,
     /// Tick counters.
     pub tick: TickCounters,
@@ -241,6 +244,11 @@ pub(crate) struct StatusReport {
     pub log_lines_dropped: u64,
     /// Loops.
     pub loops: Vec<LoopStatus>,
+}
+
+/// Reads a number that serde_json wrote as null because it was NaN (or infinite) back as NaN.
+pub(crate) fn f64_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 #[cfg(test)]
