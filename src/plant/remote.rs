@@ -1,26 +1,31 @@
-//! The HIL plant as a DCS would be: it talks to a `stictiond-gateway` over Modbus TCP (tokio-modbus
-//! client) or OPC UA (async-opcua client) instead of iceoryx2, so the whole chain
+//! The plant's transports through a `stictiond-gateway`, as a DCS would talk to it: Modbus TCP
+//! (tokio-modbus client) or OPC UA (async-opcua client) instead of iceoryx2, so the whole chain
 //! DCS protocol → gateway → daemon → gateway → valve runs.
 //!
 //! Per loop and sample: write OP (with SP and PV) once, which is one sample for the gateway; read
-//! the command back with the gateway's seqs. The rules are those of the iceoryx2 plant: lock-step
-//! waits (bounded) for the command answering this sample; free-running applies, at each tick, the
-//! newest command to the sample published the tick before if it answers a sample at most
-//! `command_max_age` old and is of good quality (an older answer contributes only its f_k);
-//! anything else, a failed request included, leaves the valve on OP. A lost connection is retried
-//! every tick; the run goes on.
+//! the command back with the gateway's seqs. The plant loop (`hil.rs`) stays synchronous: a
+//! [`Gateway`] owns a current-thread tokio runtime and `block_on`s each exchange. A failed request
+//! leaves that loop's sample undelivered or its command missing (the valve follows OP) and is
+//! retried the next time; a lost Modbus connection is reopened; the run goes on.
 
-use super::{actuate_and_record, apply_decision, CommandCounters, HilError, HilSummary, Recorder};
-use crate::config::{HilMode, HilTransport, SimConfig, WordOrder};
+use super::hil::{self, Transport};
+use super::{HilError, HilSummary};
+use crate::config::{HilTransport, SimConfig, WordOrder};
 use crate::gateway::modbus::{join32, reg, split32};
 use crate::ipc::Command;
 use crate::ipc::QUALITY_NO_COMMAND;
-use crate::sim::{Plant, PlantOutput};
+use crate::sim::PlantOutput;
 use std::net::SocketAddr;
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
+use stictiond_wire::rt::now_ns;
 use tracing::{info, warn};
+
+/// Lock-step: how long to sleep between polls of the gateway for the answer (the gateway cannot
+/// push it; the plant is the only task of its runtime, so a blocking sleep is finer than tokio's
+/// millisecond timer).
+const POLL_NS: u64 = 200_000;
 
 /// What the plant reads back for one loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -59,9 +64,17 @@ struct OpcUaClient {
     _event_loop: tokio::task::JoinHandle<opcua::types::StatusCode>,
 }
 
-enum Client {
-    Modbus(ModbusClient),
-    Opcua(OpcUaClient),
+/// One gateway protocol: writes one loop's OP and reads its command back.
+trait GatewayClient {
+    /// Writes sample `o` of loop `i`; returns the gateway's seq of it.
+    async fn write(
+        &mut self,
+        i: usize,
+        o: &PlantOutput,
+        timeout: Duration,
+    ) -> Result<u64, HilError>;
+    /// Reads loop `i`'s command and seqs.
+    async fn read(&mut self, i: usize, timeout: Duration) -> Result<Readback, HilError>;
 }
 
 fn gw_err(e: impl std::fmt::Display) -> HilError {
@@ -97,143 +110,135 @@ impl ModbusClient {
     }
 }
 
-impl Client {
-    /// Writes sample `o` of loop `i`; returns the gateway's seq of it.
+impl GatewayClient for ModbusClient {
     async fn write(
         &mut self,
         i: usize,
         o: &PlantOutput,
         timeout: Duration,
     ) -> Result<u64, HilError> {
-        match self {
-            Client::Modbus(m) => {
-                use tokio_modbus::client::Reader;
-                let mut words = Vec::with_capacity(6);
-                for v in [o.op, o.sp, o.pv] {
-                    words.extend_from_slice(&split32((v as f32).to_bits(), m.order));
-                }
-                let base = m.bases[i];
-                let ctx = m.ctx(timeout).await?;
-                let r = tokio::time::timeout(
-                    timeout,
-                    ctx.read_write_multiple_registers(base, reg::RESERVED, base, &words),
-                )
-                .await;
-                let regs = match r {
-                    Ok(Ok(Ok(regs))) if regs.len() == reg::RESERVED as usize => regs,
-                    other => {
-                        m.ctx = None;
-                        return Err(gw_err(format!("writing OP: {other:?}")));
-                    }
-                };
-                Ok(m.decode(&regs).op_seq)
-            }
-            Client::Opcua(c) => {
-                use opcua::types::{AttributeId, DataValue, NumericRange, WriteValue};
-                let n = &c.nodes[i];
-                // SP and PV first: the OP write is the sample.
-                let writes: Vec<WriteValue> = [(1, o.sp), (2, o.pv), (0, o.op)]
-                    .into_iter()
-                    .map(|(k, v)| WriteValue {
-                        node_id: n[k].clone(),
-                        attribute_id: AttributeId::Value as u32,
-                        index_range: NumericRange::None,
-                        value: DataValue::value_only(v),
-                    })
-                    .collect();
-                let st = tokio::time::timeout(timeout, c.session.write(&writes))
-                    .await
-                    .map_err(|_| gw_err("OPC UA write timed out"))?
-                    .map_err(gw_err)?;
-                if let Some(bad) = st.iter().find(|s| !s.is_good()) {
-                    return Err(gw_err(format!("OPC UA write: {bad}")));
-                }
-                Ok(self.read(i, timeout).await?.op_seq)
-            }
+        use tokio_modbus::client::Reader;
+        let mut words = Vec::with_capacity(6);
+        for v in [o.op, o.sp, o.pv] {
+            words.extend_from_slice(&split32((v as f32).to_bits(), self.order));
         }
+        let base = self.bases[i];
+        let ctx = self.ctx(timeout).await?;
+        let r = tokio::time::timeout(
+            timeout,
+            ctx.read_write_multiple_registers(base, reg::RESERVED, base, &words),
+        )
+        .await;
+        let regs = match r {
+            Ok(Ok(Ok(regs))) if regs.len() == reg::RESERVED as usize => regs,
+            other => {
+                self.ctx = None;
+                return Err(gw_err(format!("writing OP: {other:?}")));
+            }
+        };
+        Ok(self.decode(&regs).op_seq)
     }
 
-    /// Reads loop `i`'s command and seqs.
     async fn read(&mut self, i: usize, timeout: Duration) -> Result<Readback, HilError> {
-        match self {
-            Client::Modbus(m) => {
-                use tokio_modbus::client::Reader;
-                let base = m.bases[i];
-                let ctx = m.ctx(timeout).await?;
-                let r =
-                    tokio::time::timeout(timeout, ctx.read_holding_registers(base, reg::RESERVED))
-                        .await;
-                match r {
-                    Ok(Ok(Ok(regs))) if regs.len() == reg::RESERVED as usize => Ok(m.decode(&regs)),
-                    other => {
-                        m.ctx = None;
-                        Err(gw_err(format!("reading the command: {other:?}")))
-                    }
-                }
-            }
-            Client::Opcua(c) => {
-                use opcua::types::{ReadValueId, TimestampsToReturn, Variant};
-                let ids: Vec<ReadValueId> = c.nodes[i][3..].iter().map(ReadValueId::from).collect();
-                let v = tokio::time::timeout(
-                    timeout,
-                    c.session.read(&ids, TimestampsToReturn::Neither, 0.0),
-                )
-                .await
-                .map_err(|_| gw_err("OPC UA read timed out"))?
-                .map_err(gw_err)?;
-                let get = |k: usize| v.get(k).and_then(|d| d.value.clone());
-                let num = |k: usize| match get(k) {
-                    Some(Variant::Double(x)) => Ok(x),
-                    other => Err(gw_err(format!("OPC UA read: unexpected {other:?}"))),
-                };
-                let seq = |k: usize| match get(k) {
-                    Some(Variant::UInt64(x)) => Ok(x),
-                    other => Err(gw_err(format!("OPC UA read: unexpected {other:?}"))),
-                };
-                let quality = match get(4) {
-                    Some(Variant::StatusCode(s)) => crate::gateway::opcua::quality_of_status(s),
-                    other => return Err(gw_err(format!("OPC UA read: unexpected {other:?}"))),
-                };
-                Ok(Readback {
-                    op_seq: seq(0)?,
-                    cmd_seq: seq(1)?,
-                    u: num(2)?,
-                    fk: num(3)?,
-                    quality,
-                })
+        use tokio_modbus::client::Reader;
+        let base = self.bases[i];
+        let ctx = self.ctx(timeout).await?;
+        let r =
+            tokio::time::timeout(timeout, ctx.read_holding_registers(base, reg::RESERVED)).await;
+        match r {
+            Ok(Ok(Ok(regs))) if regs.len() == reg::RESERVED as usize => Ok(self.decode(&regs)),
+            other => {
+                self.ctx = None;
+                Err(gw_err(format!("reading the command: {other:?}")))
             }
         }
     }
 }
 
-async fn connect(cfg: &SimConfig) -> Result<Client, HilError> {
+impl GatewayClient for OpcUaClient {
+    async fn write(
+        &mut self,
+        i: usize,
+        o: &PlantOutput,
+        timeout: Duration,
+    ) -> Result<u64, HilError> {
+        use opcua::types::{AttributeId, DataValue, NumericRange, WriteValue};
+        let n = &self.nodes[i];
+        // SP and PV first: the OP write is the sample.
+        let writes: Vec<WriteValue> = [(1, o.sp), (2, o.pv), (0, o.op)]
+            .into_iter()
+            .map(|(k, v)| WriteValue {
+                node_id: n[k].clone(),
+                attribute_id: AttributeId::Value as u32,
+                index_range: NumericRange::None,
+                value: DataValue::value_only(v),
+            })
+            .collect();
+        let st = tokio::time::timeout(timeout, self.session.write(&writes))
+            .await
+            .map_err(|_| gw_err("OPC UA write timed out"))?
+            .map_err(gw_err)?;
+        if let Some(bad) = st.iter().find(|s| !s.is_good()) {
+            return Err(gw_err(format!("OPC UA write: {bad}")));
+        }
+        Ok(self.read(i, timeout).await?.op_seq)
+    }
+
+    async fn read(&mut self, i: usize, timeout: Duration) -> Result<Readback, HilError> {
+        use opcua::types::{ReadValueId, TimestampsToReturn, Variant};
+        let ids: Vec<ReadValueId> = self.nodes[i][3..].iter().map(ReadValueId::from).collect();
+        let v = tokio::time::timeout(
+            timeout,
+            self.session.read(&ids, TimestampsToReturn::Neither, 0.0),
+        )
+        .await
+        .map_err(|_| gw_err("OPC UA read timed out"))?
+        .map_err(gw_err)?;
+        let get = |k: usize| v.get(k).and_then(|d| d.value.clone());
+        let num = |k: usize| match get(k) {
+            Some(Variant::Double(x)) => Ok(x),
+            other => Err(gw_err(format!("OPC UA read: unexpected {other:?}"))),
+        };
+        let seq = |k: usize| match get(k) {
+            Some(Variant::UInt64(x)) => Ok(x),
+            other => Err(gw_err(format!("OPC UA read: unexpected {other:?}"))),
+        };
+        let quality = match get(4) {
+            Some(Variant::StatusCode(s)) => crate::gateway::opcua::quality_of_status(s),
+            other => return Err(gw_err(format!("OPC UA read: unexpected {other:?}"))),
+        };
+        Ok(Readback {
+            op_seq: seq(0)?,
+            cmd_seq: seq(1)?,
+            u: num(2)?,
+            fk: num(3)?,
+            quality,
+        })
+    }
+}
+
+async fn connect_modbus(cfg: &SimConfig) -> Result<ModbusClient, HilError> {
     let h = &cfg.hil;
     let g = &h.gateway;
     let n = h.loops as usize;
-    match h.transport {
-        HilTransport::Modbus => {
-            let addr: SocketAddr = g.modbus_server.parse().map_err(|_| {
-                gw_err(format!(
-                    "bad hil.gateway.modbus_server {:?}",
-                    g.modbus_server
-                ))
-            })?;
-            let bases = (0..n)
-                .map(|i| g.modbus_base + i as u16 * g.modbus_stride)
-                .collect();
-            let mut m = ModbusClient {
-                addr,
-                order: g.word_order,
-                bases,
-                ctx: None,
-            };
-            m.ctx(Duration::from_millis(g.request_timeout_ms)).await?;
-            info!(server = %addr, loops = n, "plant connected to the gateway over Modbus TCP");
-            Ok(Client::Modbus(m))
-        }
-        HilTransport::Opcua => connect_opcua(cfg).await.map(Client::Opcua),
-        HilTransport::Iceoryx2 => Err(gw_err("iceoryx2 is not a gateway transport")),
-    }
+    let addr: SocketAddr = g.modbus_server.parse().map_err(|_| {
+        gw_err(format!(
+            "bad hil.gateway.modbus_server {:?}",
+            g.modbus_server
+        ))
+    })?;
+    let bases = (0..n)
+        .map(|i| g.modbus_base + i as u16 * g.modbus_stride)
+        .collect();
+    let mut m = ModbusClient {
+        addr,
+        order: g.word_order,
+        bases,
+        ctx: None,
+    };
+    m.ctx(Duration::from_millis(g.request_timeout_ms)).await?;
+    info!(server = %addr, loops = n, "plant connected to the gateway over Modbus TCP");
+    Ok(m)
 }
 
 async fn connect_opcua(cfg: &SimConfig) -> Result<OpcUaClient, HilError> {
@@ -336,7 +341,7 @@ async fn connect_opcua(cfg: &SimConfig) -> Result<OpcUaClient, HilError> {
 }
 
 /// Runs the plant against a gateway (`hil.transport` = modbus or opcua).
-pub fn run(
+pub(crate) fn run(
     cfg: &SimConfig,
     samples: u64,
     csv: Option<&Path>,
@@ -346,147 +351,132 @@ pub fn run(
         .enable_all()
         .build()
         .map_err(|e| gw_err(format!("tokio runtime: {e}")))?;
-    rt.block_on(run_async(cfg, samples, csv, stop))
+    match cfg.hil.transport {
+        HilTransport::Modbus => {
+            let client = rt.block_on(connect_modbus(cfg))?;
+            hil::run(cfg, Gateway::new(cfg, rt, client), samples, csv, stop)
+        }
+        HilTransport::Opcua => {
+            let client = rt.block_on(connect_opcua(cfg))?;
+            hil::run(cfg, Gateway::new(cfg, rt, client), samples, csv, stop)
+        }
+        HilTransport::Iceoryx2 => Err(gw_err("iceoryx2 is not a gateway transport")),
+    }
 }
 
-async fn run_async(
-    cfg: &SimConfig,
-    samples: u64,
-    csv: Option<&Path>,
-    stop: &AtomicBool,
-) -> Result<HilSummary, HilError> {
-    let h = &cfg.hil;
-    let n = h.loops as usize;
-    let first_id = cfg.run.loop_id;
-    let timeout = Duration::from_millis(h.gateway.request_timeout_ms);
-    let mut client = connect(cfg).await?;
-    let mut plants = (0..n)
-        .map(|_| Plant::new(cfg))
-        .collect::<Result<Vec<_>, _>>()?;
-    let mut recorder = Recorder::new(csv, first_id, h.loops)?;
-    let mut counters = vec![CommandCounters::default(); n];
-    let mut outputs: Vec<PlantOutput> = Vec::with_capacity(n);
-    // Per loop: the gateway's seq of the sample published last (None: not delivered) and of the
-    // first sample of this run (older answers belong to another plant).
-    let mut published: Vec<Option<u64>> = vec![None; n];
-    let mut first_seq: Vec<Option<u64>> = vec![None; n];
-    let mut request_errors = 0u64;
-    let span = cfg.valve.span();
-    let period = Duration::from_millis(h.tick_ms);
-    let mut next = Instant::now() + period;
-    let mut k = 0u64;
-    info!(loops = n, mode = ?h.mode, transport = ?h.transport, "plant running");
+/// The plant's transport through a gateway speaking protocol `C`. The plant loop is synchronous
+/// (so the iceoryx2 path needs no runtime at all); this transport owns a current-thread runtime
+/// and blocks on each exchange, one task, no thread hand-over.
+struct Gateway<C> {
+    // Dropped before the runtime it was connected on.
+    client: C,
+    rt: tokio::runtime::Runtime,
+    timeout: Duration,
+    /// Per loop: the gateway's seq of the first sample of this run (older answers belong to
+    /// another plant).
+    first_seq: Vec<Option<u64>>,
+    request_errors: u64,
+}
 
-    let mut note = |e: HilError| {
-        request_errors += 1;
-        if request_errors.is_power_of_two() {
-            warn!(error = %e, count = request_errors, "gateway request failed; valve follows OP");
-        }
-    };
-
-    while (samples == 0 || k < samples) && !stop.load(Ordering::Relaxed) {
-        if h.mode == HilMode::FreeRunning {
-            tokio::time::sleep_until(next.into()).await;
-            next += period;
-            let now = Instant::now();
-            if now > next {
-                next = now + period;
-            }
-        }
-        if h.mode == HilMode::FreeRunning && !outputs.is_empty() {
-            for i in 0..n {
-                let rb = match published[i] {
-                    Some(_) => match client.read(i, timeout).await {
-                        Ok(r) => Some(r),
-                        Err(e) => {
-                            note(e);
-                            None
-                        }
-                    },
-                    None => None,
-                };
-                let o = outputs[i];
-                let cmd = match (rb, published[i], first_seq[i]) {
-                    (Some(r), Some(s), Some(first))
-                        if r.cmd_seq <= s
-                            && s - r.cmd_seq <= h.command_max_age
-                            && r.cmd_seq >= first =>
-                    {
-                        r.command()
-                    }
-                    _ => None,
-                };
-                let mut applied = apply_decision(cmd, &mut counters[i]);
-                if let (Some(_), Some(c), Some(s)) = (applied, cmd, published[i]) {
-                    if c.seq != s {
-                        counters[i].aged += 1;
-                        applied = Some(span.clip(o.op + c.fk));
-                    }
-                }
-                actuate_and_record(&mut recorder, &mut plants[i], i, &o, applied, cmd)?;
-            }
-            k += 1;
-            if (samples != 0 && k >= samples) || stop.load(Ordering::Relaxed) {
-                break;
-            }
-        }
-        outputs.clear();
-        for (i, p) in plants.iter_mut().enumerate() {
-            let o = p.measure();
-            published[i] = match client.write(i, &o, timeout).await {
-                Ok(s) => {
-                    first_seq[i].get_or_insert(s);
-                    Some(s)
-                }
-                Err(e) => {
-                    note(e);
-                    None
-                }
-            };
-            outputs.push(o);
-        }
-        if h.mode == HilMode::Lockstep {
-            let deadline = Instant::now() + Duration::from_millis(h.lockstep_timeout_ms);
-            let mut answers: Vec<Option<Command>> = vec![None; n];
-            loop {
-                for i in 0..n {
-                    let Some(s) = published[i] else { continue };
-                    if answers[i].is_some() {
-                        continue;
-                    }
-                    match client.read(i, timeout).await {
-                        Ok(r) if r.cmd_seq == s => answers[i] = r.command(),
-                        Ok(_) => {}
-                        Err(e) => note(e),
-                    }
-                }
-                let all = (0..n).all(|i| published[i].is_none() || answers[i].is_some());
-                if all || Instant::now() >= deadline || stop.load(Ordering::Relaxed) {
-                    break;
-                }
-                // The plant is the only task of this runtime: a short blocking sleep is finer than
-                // tokio's millisecond timer.
-                std::thread::sleep(Duration::from_micros(200));
-            }
-            for i in 0..n {
-                let applied = apply_decision(answers[i], &mut counters[i]);
-                let o = outputs[i];
-                actuate_and_record(&mut recorder, &mut plants[i], i, &o, applied, answers[i])?;
-            }
-            outputs.clear();
-            k += 1;
+impl<C: GatewayClient> Gateway<C> {
+    fn new(cfg: &SimConfig, rt: tokio::runtime::Runtime, client: C) -> Gateway<C> {
+        Gateway {
+            client,
+            rt,
+            timeout: Duration::from_millis(cfg.hil.gateway.request_timeout_ms),
+            first_seq: vec![None; cfg.hil.loops as usize],
+            request_errors: 0,
         }
     }
-    let csv = recorder.finish()?;
-    if request_errors > 0 {
-        warn!(
-            count = request_errors,
-            "gateway requests failed during the run"
-        );
+}
+
+/// Counts a failed request; logs the 1st, 2nd, 4th, 8th, ...
+fn note(request_errors: &mut u64, e: HilError) {
+    *request_errors += 1;
+    if request_errors.is_power_of_two() {
+        warn!(error = %e, count = *request_errors, "gateway request failed; valve follows OP");
     }
-    Ok(HilSummary {
-        samples: k,
-        loops: (0..n).map(|i| (first_id + i as u32, counters[i])).collect(),
-        csv,
-    })
+}
+
+impl<C: GatewayClient> Transport for Gateway<C> {
+    fn publish(
+        &mut self,
+        outputs: &[PlantOutput],
+        seqs: &mut [Option<u64>],
+    ) -> Result<(), HilError> {
+        let Gateway {
+            client,
+            rt,
+            timeout,
+            first_seq,
+            request_errors,
+        } = self;
+        rt.block_on(async {
+            for (i, o) in outputs.iter().enumerate() {
+                seqs[i] = match client.write(i, o, *timeout).await {
+                    Ok(s) => {
+                        first_seq[i].get_or_insert(s);
+                        Some(s)
+                    }
+                    Err(e) => {
+                        note(request_errors, e);
+                        None
+                    }
+                };
+            }
+        });
+        Ok(())
+    }
+
+    fn receive(
+        &mut self,
+        seqs: &[Option<u64>],
+        latest: &mut [Option<Command>],
+    ) -> Result<(), HilError> {
+        let Gateway {
+            client,
+            rt,
+            timeout,
+            first_seq,
+            request_errors,
+        } = self;
+        rt.block_on(async {
+            for (i, l) in latest.iter_mut().enumerate() {
+                let Some(s) = seqs[i] else { continue };
+                if l.is_some_and(|c| c.seq == s) {
+                    continue;
+                }
+                *l = match client.read(i, *timeout).await {
+                    Ok(r) => r
+                        .command()
+                        .filter(|c| first_seq[i].is_some_and(|f| c.seq >= f)),
+                    Err(e) => {
+                        note(request_errors, e);
+                        None
+                    }
+                };
+            }
+        });
+        Ok(())
+    }
+
+    fn wait(&mut self, deadline_ns: u64) {
+        let left = deadline_ns.saturating_sub(now_ns()).min(POLL_NS);
+        std::thread::sleep(Duration::from_nanos(left));
+    }
+
+    fn sleep_until(&mut self, t_ns: u64) {
+        // On the runtime, so the OPC UA session's event loop runs meanwhile.
+        let at = Instant::now() + Duration::from_nanos(t_ns.saturating_sub(now_ns()));
+        self.rt.block_on(tokio::time::sleep_until(at.into()));
+    }
+
+    fn finish(&mut self) {
+        if self.request_errors > 0 {
+            warn!(
+                count = self.request_errors,
+                "gateway requests failed during the run"
+            );
+        }
+    }
 }
