@@ -213,34 +213,53 @@ impl<T: Transport> PlantLoop<T> {
         record: &mut impl FnMut(usize, &Sample) -> Result<(), HilError>,
     ) -> Result<u64, HilError> {
         let done = |k: u64| (samples != 0 && k >= samples) || stop.load(Ordering::Relaxed);
-        let mut k = 0;
-        match self.set.mode {
-            HilMode::Lockstep => {
-                while !done(k) {
-                    self.measure_and_publish()?;
-                    self.await_answers(stop)?;
-                    self.actuate(0, record)?;
-                    k += 1;
-                }
-            }
-            HilMode::FreeRunning => {
-                let mut next = self.transport.now_ns() + self.set.period_ns;
-                while !done(k) {
-                    self.pace(&mut next);
-                    self.transport.receive(&self.seqs, &mut self.latest)?;
-                    if !self.outputs.is_empty() {
-                        self.actuate(self.set.max_age, record)?;
-                        k += 1;
-                        if done(k) {
-                            break;
-                        }
-                    }
-                    self.measure_and_publish()?;
-                    self.transport.idle();
-                }
-            }
-        }
+        let k = match self.set.mode {
+            HilMode::Lockstep => self.lockstep(&done, stop, record)?,
+            HilMode::FreeRunning => self.free_running(&done, record)?,
+        };
         self.transport.finish();
+        Ok(k)
+    }
+
+    /// Lock-step: publish OP k, wait (bounded) for its answer, actuate, until `done(k)`.
+    fn lockstep(
+        &mut self,
+        done: &impl Fn(u64) -> bool,
+        stop: &AtomicBool,
+        record: &mut impl FnMut(usize, &Sample) -> Result<(), HilError>,
+    ) -> Result<u64, HilError> {
+        let mut k = 0;
+        while !done(k) {
+            self.measure_and_publish()?;
+            self.await_answers(stop)?;
+            self.actuate(0, record)?;
+            k += 1;
+        }
+        Ok(k)
+    }
+
+    /// Free-running: each tick, actuate the sample published the tick before with the newest
+    /// command, then publish the next, until `done(k)`.
+    fn free_running(
+        &mut self,
+        done: &impl Fn(u64) -> bool,
+        record: &mut impl FnMut(usize, &Sample) -> Result<(), HilError>,
+    ) -> Result<u64, HilError> {
+        let mut k = 0;
+        let mut next = self.transport.now_ns() + self.set.period_ns;
+        while !done(k) {
+            self.pace(&mut next);
+            self.transport.receive(&self.seqs, &mut self.latest)?;
+            if !self.outputs.is_empty() {
+                self.actuate(self.set.max_age, record)?;
+                k += 1;
+                if done(k) {
+                    break;
+                }
+            }
+            self.measure_and_publish()?;
+            self.transport.idle();
+        }
         Ok(k)
     }
 

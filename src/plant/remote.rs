@@ -468,7 +468,8 @@ impl<C: GatewayClient> Transport for Gateway<C> {
     fn sleep_until(&mut self, t_ns: u64) {
         // On the runtime, so the OPC UA session's event loop runs meanwhile.
         let at = Instant::now() + Duration::from_nanos(t_ns.saturating_sub(now_ns()));
-        self.rt.block_on(tokio::time::sleep_until(at.into()));
+        self.rt
+            .block_on(async { tokio::time::sleep_until(at.into()).await });
     }
 
     fn finish(&mut self) {
@@ -478,5 +479,118 @@ impl<C: GatewayClient> Transport for Gateway<C> {
                 "gateway requests failed during the run"
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::loop_core::Quality;
+
+    /// A gateway in memory: each write is the next sample of its own numbering; reads return
+    /// `readback` (or fail).
+    struct Mem {
+        next_seq: u64,
+        fail_writes: bool,
+        readback: Option<Readback>,
+        reads: u32,
+    }
+
+    impl GatewayClient for Mem {
+        async fn write(&mut self, _: usize, _: &PlantOutput, _: Duration) -> Result<u64, HilError> {
+            if self.fail_writes {
+                return Err(gw_err("refused"));
+            }
+            self.next_seq += 1;
+            Ok(self.next_seq)
+        }
+
+        async fn read(&mut self, _: usize, _: Duration) -> Result<Readback, HilError> {
+            self.reads += 1;
+            self.readback.ok_or_else(|| gw_err("timed out"))
+        }
+    }
+
+    fn gateway(next_seq: u64) -> Gateway<Mem> {
+        let mut cfg: SimConfig = crate::config::parse(crate::demo::PAPER_TOML, "paper").unwrap();
+        cfg.hil.loops = 1;
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        let mem = Mem {
+            next_seq,
+            fail_writes: false,
+            readback: None,
+            reads: 0,
+        };
+        Gateway::new(&cfg, rt, mem)
+    }
+
+    fn readback(cmd_seq: u64, quality: u8) -> Option<Readback> {
+        Some(Readback {
+            op_seq: cmd_seq,
+            cmd_seq,
+            u: 51.0,
+            fk: 1.0,
+            quality,
+        })
+    }
+
+    const OUT: PlantOutput = PlantOutput {
+        k: 0,
+        t: 0.0,
+        sp: 0.0,
+        pv: 0.0,
+        op: 50.0,
+    };
+
+    #[test]
+    fn commands_of_an_earlier_run_or_without_a_command_are_not_received() {
+        let mut g = gateway(100);
+        let mut seqs = [None];
+        g.publish(&[OUT], &mut seqs).unwrap();
+        assert_eq!(seqs, [Some(101)]);
+        let mut latest = [None];
+        let good = Quality::Good as u8;
+        for (rb, want) in [
+            (readback(100, good), None),
+            (readback(101, QUALITY_NO_COMMAND), None),
+            (None, None),
+            (readback(101, good), Some(101)),
+        ] {
+            g.client.readback = rb;
+            g.receive(&seqs, &mut latest).unwrap();
+            assert_eq!(latest[0].map(|c| c.seq), want, "{rb:?}");
+        }
+        assert_eq!(g.request_errors, 1);
+        // Answered: not read again until the next sample.
+        g.receive(&seqs, &mut latest).unwrap();
+        assert_eq!(g.client.reads, 4);
+        g.publish(&[OUT], &mut seqs).unwrap();
+        g.receive(&seqs, &mut latest).unwrap();
+        assert_eq!(g.client.reads, 5);
+        // Still this run's, one sample old: the plant loop's filter decides.
+        assert_eq!(latest[0].map(|c| c.seq), Some(101));
+    }
+
+    #[test]
+    fn an_undelivered_sample_is_not_polled() {
+        let mut g = gateway(7);
+        g.client.fail_writes = true;
+        let mut seqs = [Some(3)];
+        g.publish(&[OUT], &mut seqs).unwrap();
+        assert_eq!(seqs, [None]);
+        let mut latest = [None];
+        g.receive(&seqs, &mut latest).unwrap();
+        assert_eq!((g.client.reads, g.request_errors), (0, 1));
+    }
+
+    #[test]
+    fn sleeping_drives_the_runtime_until_the_tick() {
+        let mut g = gateway(0);
+        let t = now_ns() + 3_000_000;
+        g.sleep_until(t);
+        assert!(now_ns() >= t);
     }
 }
