@@ -243,10 +243,7 @@ async fn connect_modbus(cfg: &SimConfig) -> Result<ModbusClient, HilError> {
 
 async fn connect_opcua(cfg: &SimConfig) -> Result<OpcUaClient, HilError> {
     use opcua::client::{ClientBuilder, IdentityToken, Password};
-    use opcua::types::{
-        EndpointDescription, MessageSecurityMode, NodeId, ReadValueId, TimestampsToReturn,
-        UserTokenPolicy, VariableId, Variant,
-    };
+    use opcua::types::{EndpointDescription, MessageSecurityMode, UserTokenPolicy};
     let h = &cfg.hil;
     let g = &h.gateway;
     let mut client = ClientBuilder::new()
@@ -294,6 +291,21 @@ async fn connect_opcua(cfg: &SimConfig) -> Result<OpcUaClient, HilError> {
             g.opcua_endpoint
         )));
     }
+    let ns = namespace_index(&session).await?;
+    let nodes = (0..h.loops as usize)
+        .map(|i| loop_nodes(cfg, i, ns))
+        .collect();
+    info!(endpoint = %g.opcua_endpoint, loops = h.loops, "plant connected to the gateway over OPC UA");
+    Ok(OpcUaClient {
+        session,
+        nodes,
+        _event_loop: event_loop,
+    })
+}
+
+/// The index of the stictiond-gateway namespace on the server of `session`.
+async fn namespace_index(session: &opcua::client::Session) -> Result<u16, HilError> {
+    use opcua::types::{NodeId, ReadValueId, TimestampsToReturn, VariableId, Variant};
     let ns_array = session
         .read(
             &[ReadValueId::from(NodeId::from(
@@ -304,40 +316,38 @@ async fn connect_opcua(cfg: &SimConfig) -> Result<OpcUaClient, HilError> {
         )
         .await
         .map_err(gw_err)?;
-    let ns = match ns_array.first().and_then(|d| d.value.clone()) {
+    match ns_array.first().and_then(|d| d.value.clone()) {
         Some(Variant::Array(a)) => a
             .values
             .iter()
             .position(|v| matches!(v, Variant::String(s) if s.as_ref() == crate::gateway::opcua::NAMESPACE_URI))
-            .ok_or_else(|| gw_err("the server has no stictiond-gateway namespace"))? as u16,
-        other => return Err(gw_err(format!("namespace array: {other:?}"))),
-    };
-    let nodes = (0..h.loops as usize)
-        .map(|i| {
-            let tag = g
-                .opcua_objects
-                .get(i)
-                .cloned()
-                .unwrap_or_else(|| format!("LOOP{}", cfg.run.loop_id + i as u32));
-            [
-                "OP",
-                "SP",
-                "PV",
-                "OpSeq",
-                "CommandSeq",
-                "Command",
-                "CompensationTerm",
-                "Quality",
-            ]
-            .map(|v| NodeId::new(ns, format!("{tag}.{v}")))
-        })
-        .collect();
-    info!(endpoint = %g.opcua_endpoint, loops = h.loops, "plant connected to the gateway over OPC UA");
-    Ok(OpcUaClient {
-        session,
-        nodes,
-        _event_loop: event_loop,
-    })
+            .map(|i| i as u16)
+            .ok_or_else(|| gw_err("the server has no stictiond-gateway namespace")),
+        other => Err(gw_err(format!("namespace array: {other:?}"))),
+    }
+}
+
+/// Node ids of loop `i`'s OP, SP, PV, OpSeq, CommandSeq, Command, CompensationTerm and Quality
+/// in namespace `ns`.
+fn loop_nodes(cfg: &SimConfig, i: usize, ns: u16) -> [opcua::types::NodeId; 8] {
+    let tag = cfg
+        .hil
+        .gateway
+        .opcua_objects
+        .get(i)
+        .cloned()
+        .unwrap_or_else(|| format!("LOOP{}", cfg.run.loop_id + i as u32));
+    [
+        "OP",
+        "SP",
+        "PV",
+        "OpSeq",
+        "CommandSeq",
+        "Command",
+        "CompensationTerm",
+        "Quality",
+    ]
+    .map(|v| opcua::types::NodeId::new(ns, format!("{tag}.{v}")))
 }
 
 /// Runs the plant against a gateway (`hil.transport` = modbus or opcua).
