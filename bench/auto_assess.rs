@@ -9,8 +9,8 @@
 //!   machine), the cost every other tick pays, beside `LoopCore::on_sample` for scale.
 //!
 //! Inputs are recorded closed-loop runs of `config/paper.toml`; the diagnoser's window is filled
-//! before timing. Nothing allocates inside the timed closures (tests/alloc_free.rs and
-//! tests/auto_no_alloc.rs check that).
+//! before timing. Nothing allocates inside the timed closures (tests/it/alloc_free.rs and
+//! tests/it/auto_no_alloc.rs check that).
 
 use divan::{black_box, Bencher};
 use std::path::Path;

@@ -765,7 +765,7 @@ fn alloc_section(s: &mut String, r: &Results) {
     let _ = writeln!(s, "### 5. Allocation in the tick\n");
     let _ = writeln!(
         s,
-        "`tests/no_alloc.rs` counts allocations with a counting global allocator. \
+        "`tests/it/no_alloc.rs` counts allocations with a counting global allocator. \
          `daemon_engine_tick_does_not_allocate`: 20 000 ticks of `daemon::engine::Engine` (ingest \
          of a batch in order and out of order, unknown ids, repeats, gaps, seq going backwards, \
          NaN and out-of-range OP, stale and recovered loops, `decide`, events, `bypass`, the timing \

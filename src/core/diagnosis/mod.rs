@@ -994,7 +994,7 @@ pub fn recommend(d: &Diagnosis) -> Option<Recommendation> {
 /// Streaming diagnosis for a daemon: push one (SP, PV, OP) sample per tick, ask for a diagnosis
 /// when wanted. Holds the last `capacity` samples; every buffer is allocated in [`Diagnoser::new`],
 /// so neither [`Diagnoser::push`] (O(1)) nor [`Diagnoser::diagnose`] (O(N log N) plus the curve fit)
-/// allocates: the returned [`Diagnosis`] holds no heap data (tests/alloc_free.rs checks this with a
+/// allocates: the returned [`Diagnosis`] holds no heap data (tests/it/alloc_free.rs checks this with a
 /// counting allocator).
 #[derive(Debug, Clone)]
 pub struct Diagnoser {

@@ -5,7 +5,7 @@ use super::{sign, Span, StictionModel};
 /// Choudhury two-parameter stiction model (S: deadband + stickband, J: slip jump).
 ///
 /// Follows the independent reference implementation whose logic DESIGN.md §6 gives in pseudo-code,
-/// step for step; tests/valve_reference.rs checks it bit for bit against two of that reference's runs
+/// step for step; tests/it/valve_reference.rs checks it bit for bit against two of that reference's runs
 /// (`shared/data/valve_reference`). A moving stem lags the input by (S − J)/2. A stuck valve whose
 /// input goes on the way it last moved (sign(x − x_ss)·sign(x_ss − y) = 1) slips once |x − x_ss| > J;
 /// otherwise, stuck from rest or after a reversal, once |x − y| > (S + J)/2. After a reversal that is

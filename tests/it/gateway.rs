@@ -4,9 +4,7 @@
 //! scripts under tests/clients/ (installed by `.ci/run`). The plant simulator talks to the gateway
 //! over Modbus and OPC UA for the whole chain. Loopback only.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

@@ -6,9 +6,7 @@
 //! A plant written in the test publishes OP samples (NaN ones make the tick thread log a warning
 //! each, with `event_log_interval_s = 0`) and reads the commands that answer them.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::io::{Read, Write};
 use std::os::fd::AsRawFd;
 use std::path::Path;

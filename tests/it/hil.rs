@@ -1,8 +1,6 @@
 //! Integration tests of the daemon and the HIL plant as real processes over iceoryx2.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::time::{Duration, Instant};
 use stictiond::ipc::{self, Channel, Command, OpSample};
 use stictiond::loop_core::Quality;

@@ -6,9 +6,7 @@
 //! Every process is bounded: `Proc::wait_exit` and [`run_bounded`] kill what hangs and fail the
 //! test (a hang is the defect these tests look for, not a slow answer).
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::os::unix::fs::{MetadataExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};

@@ -4,9 +4,7 @@
 //! within one 15 000-sample run; linear loops with slow external disturbances (sine, square) are
 //! never compensated.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 

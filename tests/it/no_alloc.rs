@@ -5,74 +5,18 @@
 //! 20 000 ticks, and the same tick through real iceoryx2 ports, where the only allocation is the one
 //! iceoryx2 0.10 makes inside every loan.
 //!
-//! Only allocations made by a thread inside a measuring window are counted, and windows never
-//! overlap (a lock), so other tests running in parallel threads, the test harness itself, and the
-//! deliberate allocations of the sanity test cannot disturb the count.
+//! Only the allocations a thread makes inside its own measuring window are counted (each thread has
+//! its own count: tests/it/common/alloc.rs), so other tests running in parallel threads, the test
+//! harness itself, and the deliberate allocations of the sanity test cannot disturb the count.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use crate::common::alloc::{allocations_during, untracked};
 use std::hint::black_box;
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Mutex;
 use stictiond::compensator::Method;
 use stictiond::config::{self, SimConfig};
 use stictiond::loop_core::LoopCore;
 use stictiond::sim::{applied_command, loop_core_for, Plant};
 use stictiond::valve::ModelKind;
-
-/// `System`, counting every allocation (alloc, alloc_zeroed, realloc) of threads that track.
-struct Counting;
-
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-
-thread_local! {
-    // Const-initialised and without a destructor: reading it never allocates.
-    static TRACKING: Cell<bool> = const { Cell::new(false) };
-}
-
-fn count() {
-    if TRACKING.try_with(Cell::get).unwrap_or(false) {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-/// Held while a thread measures, so only one thread at a time adds to `ALLOCS`.
-static WINDOW: Mutex<()> = Mutex::new(());
-
-/// Number of allocations this thread makes while running `f`.
-fn allocations_during(f: impl FnOnce()) -> u64 {
-    let _window = WINDOW
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner());
-    TRACKING.with(|t| t.set(true));
-    let before = ALLOCS.load(Ordering::SeqCst);
-    f();
-    let after = ALLOCS.load(Ordering::SeqCst);
-    TRACKING.with(|t| t.set(false));
-    after - before
-}
 
 const MODELS: [ModelKind; 4] = [
     ModelKind::Choudhury,
@@ -378,15 +322,6 @@ fn daemon_engine_tick_does_not_allocate() {
     );
 }
 
-/// Runs `f` with this thread's allocations not counted (inside [`allocations_during`]).
-fn untracked<R>(f: impl FnOnce() -> R) -> R {
-    let was = TRACKING.with(Cell::get);
-    TRACKING.with(|t| t.set(false));
-    let r = f();
-    TRACKING.with(|t| t.set(was));
-    r
-}
-
 /// The tick's I/O through real iceoryx2 ports, in one process: wait for the OP notification,
 /// drain the OP subscriber into the engine, decide, publish the command batch and notify, as the
 /// event-mode tick does. Only the daemon side is counted; the plant side (publishing OP, draining
@@ -456,9 +391,7 @@ fn daemon_tick_with_iceoryx2_ports_allocates_only_in_iceoryx2s_loan() {
         assert!(n > 0, "no OP notification");
         ipc::drain(&op_sub, |_, i, s| engine.ingest(i, s)).unwrap();
         let commands = engine.decide(t);
-        let before = ALLOCS.load(Ordering::SeqCst);
-        cmd_pub.send(commands).unwrap();
-        *in_send += ALLOCS.load(Ordering::SeqCst) - before;
+        *in_send += allocations_during(|| cmd_pub.send(commands).unwrap());
         untracked(|| {
             ipc::drain(&cmd_sub, |_, _, c| {
                 if c.seq == t && c.quality == 0 {

@@ -3,9 +3,7 @@
 //! is needed, housekeeping threads off the tick's CPU, real-time settings refused to an
 //! unprivileged user, and the log format journald gets.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};

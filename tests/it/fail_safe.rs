@@ -2,9 +2,7 @@
 //! plants (`plantsim`) or raw ports written here. No command that is non-finite, out of span, or
 //! not derived from an OP the plant sent is ever offered as a valve command.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::time::{Duration, Instant};
 use stictiond::ipc::{self, Channel, Command, OpSample};
 use stictiond::loop_core::Quality;

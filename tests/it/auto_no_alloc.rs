@@ -4,10 +4,8 @@
 //! the long windows of slow loops: a window that grows to `max_window` (10 000 samples) on a loop
 //! with no oscillation, and a slow sticky loop whose window follows its period.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use crate::common::alloc::{allocations_during, untracked};
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
 use stictiond::config::{self, DaemonConfig, SimConfig};
 use stictiond::daemon::auto::{AutoEventKind, AutoReason, AutoState};
 use stictiond::daemon::engine::Engine;
@@ -15,41 +13,6 @@ use stictiond::ipc::{Command, OpSample};
 use stictiond::loop_core::Quality;
 use stictiond::sim::Plant;
 use stictiond::valve::ModelKind;
-
-struct Counting;
-
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-
-thread_local! {
-    static TRACKING: Cell<bool> = const { Cell::new(false) };
-}
-
-fn count() {
-    if TRACKING.try_with(Cell::get).unwrap_or(false) {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 const LOOPS: &str = "
 [daemon]
@@ -120,57 +83,51 @@ fn decide_with_auto_loops_does_not_allocate() {
 
     let mut early = Vec::with_capacity(plants.len());
     let mut max_window = 0u64;
-    TRACKING.with(|t| t.set(true));
-    let before = ALLOCS.load(Ordering::SeqCst);
-    for k in 0..TICKS {
-        if k == EARLY {
-            // A status snapshot allocates (it is the status thread's, not the tick's).
-            TRACKING.with(|t| t.set(false));
-            engine.status_into(&mut early);
-            TRACKING.with(|t| t.set(true));
-        }
-        for (i, plant) in plants.iter_mut().enumerate() {
-            if i == 3 && gap.contains(&k) {
-                continue;
+    let n = allocations_during(|| {
+        for k in 0..TICKS {
+            if k == EARLY {
+                // A status snapshot allocates (it is the status thread's, not the tick's).
+                untracked(|| engine.status_into(&mut early));
             }
-            let o = plant.measure();
-            engine.ingest(
-                i,
-                &OpSample {
-                    loop_id: cfg.loops[i].id,
-                    seq: o.k,
-                    op: o.op,
-                    sp: o.sp,
-                    pv: o.pv,
-                    ..Default::default()
-                },
-            );
-        }
-        cmds.clear();
-        cmds.extend_from_slice(engine.decide((k + 1) * 1_000_000_000));
-        for (i, plant) in plants.iter_mut().enumerate() {
-            if i == 3 && gap.contains(&k) {
-                continue;
+            for (i, plant) in plants.iter_mut().enumerate() {
+                if i == 3 && gap.contains(&k) {
+                    continue;
+                }
+                let o = plant.measure();
+                engine.ingest(
+                    i,
+                    &OpSample {
+                        loop_id: cfg.loops[i].id,
+                        seq: o.k,
+                        op: o.op,
+                        sp: o.sp,
+                        pv: o.pv,
+                        ..Default::default()
+                    },
+                );
             }
-            let c = cmds[i];
-            plant.actuate((c.quality == Quality::Good as u8).then_some(c.u));
-        }
-        for ev in engine.auto_events() {
-            if kinds.len() < kinds.capacity() {
-                kinds.push((ev.loop_id, ev.kind));
+            cmds.clear();
+            cmds.extend_from_slice(engine.decide((k + 1) * 1_000_000_000));
+            for (i, plant) in plants.iter_mut().enumerate() {
+                if i == 3 && gap.contains(&k) {
+                    continue;
+                }
+                let c = cmds[i];
+                plant.actuate((c.quality == Quality::Good as u8).then_some(c.u));
             }
-            max_window = max_window.max(ev.status.window.unwrap_or(0));
+            for ev in engine.auto_events() {
+                if kinds.len() < kinds.capacity() {
+                    kinds.push((ev.loop_id, ev.kind));
+                }
+                max_window = max_window.max(ev.status.window.unwrap_or(0));
+            }
         }
-    }
-    let n = ALLOCS.load(Ordering::SeqCst) - before;
-    TRACKING.with(|t| t.set(false));
+    });
     assert_eq!(n, 0, "allocations in decide with auto loops");
     // The counter is not blind.
-    TRACKING.with(|t| t.set(true));
-    let before = ALLOCS.load(Ordering::SeqCst);
-    std::hint::black_box(Box::new(std::hint::black_box(1.0f64)));
-    let one = ALLOCS.load(Ordering::SeqCst) - before;
-    TRACKING.with(|t| t.set(false));
+    let one = allocations_during(|| {
+        std::hint::black_box(Box::new(std::hint::black_box(1.0f64)));
+    });
     assert_eq!(one, 1);
 
     // Every path really ran.

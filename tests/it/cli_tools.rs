@@ -2,9 +2,7 @@
 //! examples for every subcommand, shell completions and man pages generated from the clap
 //! definitions.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::path::Path;
 
 /// The visible subcommands of `binary`, read from its `--help`.

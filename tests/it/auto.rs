@@ -1,9 +1,7 @@
 //! Auto mode as real processes: one daemon in event mode, two lock-step plant processes (the seed
 //! paper's sticky loop ×3, and a linear-valve loop oscillating from an external sinusoid).
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use std::time::{Duration, Instant};
 
 const SAMPLES: u64 = 4000;
