@@ -4,70 +4,10 @@
 
 use crate::common::*;
 use std::time::{Duration, Instant};
-use stictiond::ipc::{self, Channel, Command, OpSample};
+use stictiond::ipc::{self, OpSample};
 use stictiond::loop_core::Quality;
 
 /// Raw ports on the daemon's channel: an OP publisher and a command subscriber.
-struct RawPlant {
-    _node: iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
-    publisher: ipc::BatchPublisher<OpSample>,
-    subscriber: iceoryx2::port::subscriber::Subscriber<
-        iceoryx2::prelude::ipc::Service,
-        [Command],
-        ipc::BatchHeader,
-    >,
-}
-
-impl RawPlant {
-    fn new(rig: &Rig, max_batch: usize) -> RawPlant {
-        let ch = Channel::new(&rig.namespace, Some(&rig.prefix)).unwrap();
-        let node = ch.node("raw_plant").unwrap();
-        let op = ch.op_service(&node).unwrap();
-        let ev = ch.event_service(&node, "op/ready").unwrap();
-        let publisher = ipc::batch_publisher(&op, &ev, max_batch).unwrap();
-        let cmd = ch.cmd_service(&node).unwrap();
-        let subscriber = cmd.subscriber_builder().create().unwrap();
-        RawPlant {
-            _node: node,
-            publisher,
-            subscriber,
-        }
-    }
-
-    fn publish(&mut self, loop_id: u32, seq: u64, op: f64) {
-        self.publisher
-            .send(&[OpSample {
-                loop_id,
-                seq,
-                timestamp_ns: ipc::monotonic_ns(),
-                op,
-                ..Default::default()
-            }])
-            .unwrap();
-    }
-
-    /// Receives for `ticks` daemon ticks of 10 ms (bounded: at most 10 s), calling `each_tick`
-    /// before each; returns the number of batches and every command received.
-    fn collect(
-        &mut self,
-        ticks: u64,
-        mut each_tick: impl FnMut(&mut Self, u64),
-    ) -> (u64, Vec<Command>) {
-        let until = Instant::now() + Duration::from_secs(10);
-        let (mut batches, mut cmds) = (0, Vec::new());
-        for k in 0..ticks {
-            each_tick(self, k);
-            std::thread::sleep(Duration::from_millis(10));
-            let st = ipc::drain(&self.subscriber, |_, _, c| cmds.push(*c)).unwrap();
-            batches += st.batches;
-            if Instant::now() > until {
-                break;
-            }
-        }
-        (batches, cmds)
-    }
-}
-
 fn two_loops() -> String {
     format!(
         "{}[[loop]]\nid = 2\nname = \"FIC2\"\ncompensator = {SINUS}\n",
@@ -90,7 +30,7 @@ fn no_command_is_offered_for_a_loop_that_never_had_an_op() {
     );
     // Loop 1 gets OP (its first one NaN), loop 2 never: commands for loop 1 only.
     let (batches, cmds) = plant.collect(60, |p, k| {
-        p.publish(1, k, if k == 0 { f64::NAN } else { 40.0 })
+        p.publish(1, k, if k == 0 { f64::NAN } else { 40.0 });
     });
     assert!(batches >= 20, "the daemon publishes: {batches} batches");
     assert!(cmds

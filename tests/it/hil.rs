@@ -2,7 +2,7 @@
 
 use crate::common::*;
 use std::time::{Duration, Instant};
-use stictiond::ipc::{self, Channel, Command, OpSample};
+use stictiond::ipc::Command;
 use stictiond::loop_core::Quality;
 
 /// Tests whose outcome depends on two free-running 10 ms clocks keeping time take this lock, so they
@@ -348,66 +348,11 @@ fn daemon_kill9_falls_back_to_op_and_restarts_20_times_without_cleanup() {
 }
 
 /// A plant written in the test: publishes hand-made OP samples and reads the daemon's answers.
-struct TestPlant {
-    _node: iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
-    publisher: ipc::BatchPublisher<OpSample>,
-    subscriber: iceoryx2::port::subscriber::Subscriber<
-        iceoryx2::prelude::ipc::Service,
-        [Command],
-        ipc::BatchHeader,
-    >,
-}
-
-impl TestPlant {
-    fn new(rig: &Rig) -> TestPlant {
-        let ch = Channel::new(&rig.namespace, Some(&rig.prefix)).unwrap();
-        let node = ch.node("test_plant").unwrap();
-        let op = ch.op_service(&node).unwrap();
-        let ev = ch.event_service(&node, "op/ready").unwrap();
-        let publisher = ipc::batch_publisher(&op, &ev, 1).unwrap();
-        let cmd = ch.cmd_service(&node).unwrap();
-        let subscriber = cmd.subscriber_builder().create().unwrap();
-        TestPlant {
-            _node: node,
-            publisher,
-            subscriber,
-        }
-    }
-
-    /// Publishes one sample and returns the command answering it (by OP timestamp).
-    fn exchange(&mut self, seq: u64, op: f64) -> Command {
-        let ts = ipc::monotonic_ns();
-        self.publisher
-            .send(&[OpSample {
-                loop_id: 1,
-                seq,
-                timestamp_ns: ts,
-                op,
-                ..Default::default()
-            }])
-            .unwrap();
-        let until = Instant::now() + Duration::from_secs(5);
-        loop {
-            let mut found = None;
-            ipc::drain(&self.subscriber, |_, _, c| {
-                if c.op_timestamp_ns == ts {
-                    found = Some(*c)
-                }
-            })
-            .unwrap();
-            if let Some(c) = found {
-                return c;
-            }
-            assert!(Instant::now() < until, "no answer to seq {seq} op {op}");
-            std::thread::sleep(Duration::from_millis(1));
-        }
-    }
-
-    fn drain_all(&self) -> Vec<Command> {
-        let mut v = Vec::new();
-        ipc::drain(&self.subscriber, |_, _, c| v.push(*c)).unwrap();
-        v
-    }
+/// Publishes one sample of loop 1 and returns the command answering it.
+fn exchange(plant: &mut RawPlant, seq: u64, op: f64) -> Command {
+    plant
+        .exchange(1, seq, op)
+        .unwrap_or_else(|| panic!("no answer to seq {seq} op {op}"))
 }
 
 #[test]
@@ -419,10 +364,10 @@ fn bad_op_samples_are_counted_and_the_command_stays_safe() {
         &one_loop(SINUS),
     );
     let mut daemon = rig.start_daemon(&dcfg);
-    let mut plant = TestPlant::new(&rig);
+    let mut plant = RawPlant::new(&rig, 1);
     let good = Quality::Good as u8;
     let bad = Quality::BadInput as u8;
-    let c = plant.exchange(0, 50.0);
+    let c = exchange(&mut plant, 0, 50.0);
     assert_eq!(c.quality, good);
     for (seq, op) in [
         (1, f64::NAN),
@@ -431,7 +376,7 @@ fn bad_op_samples_are_counted_and_the_command_stays_safe() {
         (4, 150.0),
         (5, -10.0),
     ] {
-        let c = plant.exchange(seq, op);
+        let c = exchange(&mut plant, seq, op);
         assert_eq!(c.quality, bad, "seq {seq} op {op}");
         assert_eq!(c.fk, 0.0);
         assert!(
@@ -440,30 +385,20 @@ fn bad_op_samples_are_counted_and_the_command_stays_safe() {
             c.u
         );
     }
-    let c = plant.exchange(6, 51.0);
+    let c = exchange(&mut plant, 6, 51.0);
     assert_eq!(c.quality, good);
     assert!(c.fk != 0.0, "compensation resumes on a good sample");
     // The same seq again is not a new sample.
-    let ts = ipc::monotonic_ns();
-    plant
-        .publisher
-        .send(&[OpSample {
-            loop_id: 1,
-            seq: 6,
-            timestamp_ns: ts,
-            op: 51.0,
-            ..Default::default()
-        }])
-        .unwrap();
+    let ts = plant.publish(1, 6, 51.0);
     std::thread::sleep(Duration::from_millis(200));
     assert!(
         plant.drain_all().iter().all(|c| c.op_timestamp_ns != ts),
         "a repeated seq must not be answered as new"
     );
     // Backwards.
-    let c = plant.exchange(3, 52.0);
+    let c = exchange(&mut plant, 3, 52.0);
     assert_eq!((c.quality, c.fk), (bad, 0.0));
-    assert_eq!(plant.exchange(4, 52.5).quality, good);
+    assert_eq!(exchange(&mut plant, 4, 52.5).quality, good);
 
     let s = rig.status(&dcfg).unwrap();
     let counters = &loop0(&s)["counters"];
@@ -557,10 +492,10 @@ fn sigterm_publishes_a_final_bypass_command_and_exits_zero() {
     let rig = Rig::new("term");
     let dcfg = rig.daemon_config("d.toml", TICK_10MS, &one_loop(SINUS));
     let mut daemon = rig.start_daemon(&dcfg);
-    let mut plant = TestPlant::new(&rig);
+    let mut plant = RawPlant::new(&rig, 1);
     for seq in 0..5 {
         assert_eq!(
-            plant.exchange(seq, 50.0 + seq as f64).quality,
+            exchange(&mut plant, seq, 50.0 + seq as f64).quality,
             Quality::Good as u8
         );
     }

@@ -13,7 +13,7 @@ use std::path::Path;
 use std::process::Stdio;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use stictiond::ipc::{self, Channel, Command, OpSample};
+use stictiond::ipc::Command;
 use stictiond::loop_core::Quality;
 
 /// Event trigger (every OP sample is answered at once) and every loop event logged.
@@ -24,63 +24,25 @@ const EVERY_EVENT_LOGGED: &str = "tick_period_ms = 1000\ntrigger = \"event\"\nst
 const MANY: u64 = stictiond::logging::QUEUE_LINES as u64 + 100;
 
 /// Publishes OP samples for loop 1 and reads the daemon's answers.
+/// Loop 1 of a test plant, numbering its samples.
 struct Plant {
-    _node: iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
-    publisher: ipc::BatchPublisher<OpSample>,
-    subscriber: iceoryx2::port::subscriber::Subscriber<
-        iceoryx2::prelude::ipc::Service,
-        [Command],
-        ipc::BatchHeader,
-    >,
+    raw: RawPlant,
     seq: u64,
 }
 
 impl Plant {
     fn new(rig: &Rig) -> Plant {
-        let ch = Channel::new(&rig.namespace, Some(&rig.prefix)).unwrap();
-        let node = ch.node("test_plant").unwrap();
-        let op = ch.op_service(&node).unwrap();
-        let ev = ch.event_service(&node, "op/ready").unwrap();
-        let publisher = ipc::batch_publisher(&op, &ev, 1).unwrap();
-        let cmd = ch.cmd_service(&node).unwrap();
-        let subscriber = cmd.subscriber_builder().create().unwrap();
         Plant {
-            _node: node,
-            publisher,
-            subscriber,
+            raw: RawPlant::new(rig, 1),
             seq: 0,
         }
     }
 
-    /// Publishes the next sample with `op`; the command answering it (by OP timestamp), or None
-    /// if none came within 5 s.
+    /// Publishes the next sample with `op`; the command answering it, or None if none came
+    /// within 5 s.
     fn exchange(&mut self, op: f64) -> Option<Command> {
         self.seq += 1;
-        let ts = ipc::monotonic_ns();
-        self.publisher
-            .send(&[OpSample {
-                loop_id: 1,
-                seq: self.seq,
-                timestamp_ns: ts,
-                op,
-                ..Default::default()
-            }])
-            .unwrap();
-        let until = Instant::now() + Duration::from_secs(5);
-        while Instant::now() < until {
-            let mut found = None;
-            ipc::drain(&self.subscriber, |_, _, c| {
-                if c.op_timestamp_ns == ts {
-                    found = Some(*c)
-                }
-            })
-            .unwrap();
-            if found.is_some() {
-                return found;
-            }
-            std::thread::sleep(Duration::from_millis(1));
-        }
-        None
+        self.raw.exchange(1, self.seq, op)
     }
 
     /// `n` NaN samples, each answered with bad input (and a warning in the daemon's log), then

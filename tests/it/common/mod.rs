@@ -3,6 +3,9 @@
 #![allow(dead_code)]
 
 pub mod alloc;
+pub mod plant;
+
+pub use plant::RawPlant;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
