@@ -271,13 +271,25 @@ pub fn run(binary: &str, args: &[&str]) -> Output {
         .unwrap()
 }
 
-/// Reads a run CSV into rows of numbers (header skipped).
+/// Every row of a CSV that plantsim wrote (header `stictiond::sim::CSV_HEADER`, the `col`
+/// indices below), read with the product's one CSV reader (`stictiond::plant::csv_table`).
 pub fn read_csv(path: &Path) -> Vec<Vec<f64>> {
-    std::fs::read_to_string(path)
-        .unwrap()
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+    use stictiond::plant::csv_table::CsvTable;
+    let mut table = CsvTable::open(path).unwrap_or_else(|e| panic!("{e}"));
+    let header: Vec<String> = table.header().to_vec();
+    assert_eq!(
+        header.join(","),
+        stictiond::sim::CSV_HEADER,
+        "{}",
+        path.display()
+    );
+    let columns: Vec<_> = header
+        .iter()
+        .map(|name| table.column(&[name.as_str()]).unwrap())
+        .collect();
+    let by_column = table.numbers(&columns).unwrap_or_else(|e| panic!("{e}"));
+    (0..by_column[0].len())
+        .map(|row| by_column.iter().map(|c| c[row]).collect())
         .collect()
 }
 
@@ -297,6 +309,7 @@ pub fn amplitude(rows: &[Vec<f64>], col: usize, from: usize) -> f64 {
 
 /// Column indices of the run CSV.
 pub mod col {
+    // Positions in `stictiond::sim::CSV_HEADER` ("k,t,sp,pv,op,fk,u,mv"); `read_csv` checks the header.
     pub const K: usize = 0;
     pub const PV: usize = 3;
     pub const OP: usize = 4;
