@@ -1,78 +1,32 @@
-//! A small in-place radix-2 complex FFT with its tables allocated once, at construction.
+//! FFTs with their plans and scratch allocated once, at construction: a complex transform
+//! ([`Fft`]) and a real-input one ([`RealFft`]), both backed by the `rustfft` / `realfft` crates.
 //!
-//! Used for autocorrelation, cross-correlation and bispectrum estimates. The transform itself does
-//! not allocate, so a detector that owns an [`Fft`] and its buffers can run in a real-time thread.
+//! Used for autocorrelation, cross-correlation and bispectrum estimates. The transforms do not
+//! allocate after construction (they use the scratch planned with them), so a detector that owns
+//! them can run in a real-time thread. They replaced a hand-written radix-2 transform, which
+//! bench/auto_assess.rs keeps as the reference it is measured against (bench/RESULTS.md).
 
-use std::f64::consts::PI;
-use std::ops::{Add, Mul, Sub};
+use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
+use rustfft::FftPlanner;
+use std::fmt;
+use std::sync::Arc;
 
-/// A complex number (just enough arithmetic for the FFT and spectral estimates).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Complex {
-    /// Real part.
-    pub re: f64,
-    /// Imaginary part.
-    pub im: f64,
-}
+/// A complex number (`num_complex::Complex<f64>`, as `rustfft` takes it).
+pub type Complex = rustfft::num_complex::Complex<f64>;
 
-impl Complex {
-    /// `re + i·im`.
-    #[inline]
-    pub const fn new(re: f64, im: f64) -> Complex {
-        Complex { re, im }
-    }
-
-    /// Complex conjugate.
-    #[inline]
-    pub fn conj(self) -> Complex {
-        Complex::new(self.re, -self.im)
-    }
-
-    /// Squared magnitude |z|².
-    #[inline]
-    pub fn norm_sqr(self) -> f64 {
-        self.re * self.re + self.im * self.im
-    }
-
-    /// Multiplication by a real number.
-    #[inline]
-    pub fn scale(self, k: f64) -> Complex {
-        Complex::new(self.re * k, self.im * k)
-    }
-}
-
-impl Add for Complex {
-    type Output = Complex;
-    #[inline]
-    fn add(self, o: Complex) -> Complex {
-        Complex::new(self.re + o.re, self.im + o.im)
-    }
-}
-
-impl Sub for Complex {
-    type Output = Complex;
-    #[inline]
-    fn sub(self, o: Complex) -> Complex {
-        Complex::new(self.re - o.re, self.im - o.im)
-    }
-}
-
-impl Mul for Complex {
-    type Output = Complex;
-    #[inline]
-    fn mul(self, o: Complex) -> Complex {
-        Complex::new(
-            self.re * o.re - self.im * o.im,
-            self.re * o.im + self.im * o.re,
-        )
-    }
-}
-
-/// Radix-2 FFT of one fixed power-of-two length.
-#[derive(Debug, Clone)]
+/// In-place complex FFT of one fixed length.
+#[derive(Clone)]
 pub struct Fft {
     n: usize,
-    twiddle: Vec<Complex>,
+    forward: Arc<dyn rustfft::Fft<f64>>,
+    inverse: Arc<dyn rustfft::Fft<f64>>,
+    scratch: Vec<Complex>,
+}
+
+impl fmt::Debug for Fft {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Fft").field("n", &self.n).finish()
+    }
 }
 
 impl Fft {
@@ -82,13 +36,18 @@ impl Fft {
     /// If `n` is not a power of two.
     pub fn new(n: usize) -> Fft {
         assert!(n.is_power_of_two(), "FFT length must be a power of two");
-        let twiddle = (0..n / 2)
-            .map(|k| {
-                let (s, c) = (-2.0 * PI * k as f64 / n as f64).sin_cos();
-                Complex::new(c, s)
-            })
-            .collect();
-        Fft { n, twiddle }
+        let mut planner = FftPlanner::new();
+        let forward = planner.plan_fft_forward(n);
+        let inverse = planner.plan_fft_inverse(n);
+        let len = forward
+            .get_inplace_scratch_len()
+            .max(inverse.get_inplace_scratch_len());
+        Fft {
+            n,
+            forward,
+            inverse,
+            scratch: vec![Complex::default(); len],
+        }
     }
 
     /// The transform length.
@@ -102,57 +61,99 @@ impl Fft {
     }
 
     /// In-place forward transform `X[k] = Σ x[j] e^{-2πijk/n}` of `buf[..n]`.
-    pub fn forward(&self, buf: &mut [Complex]) {
-        self.transform(buf, false);
+    pub fn forward(&mut self, buf: &mut [Complex]) {
+        self.forward
+            .process_with_scratch(&mut buf[..self.n], &mut self.scratch);
     }
 
     /// In-place inverse transform, scaled by `1/n` (so `inverse(forward(x)) = x`).
-    pub fn inverse(&self, buf: &mut [Complex]) {
-        self.transform(buf, true);
+    pub fn inverse(&mut self, buf: &mut [Complex]) {
+        let buf = &mut buf[..self.n];
+        self.inverse.process_with_scratch(buf, &mut self.scratch);
         let k = 1.0 / self.n as f64;
-        for z in buf[..self.n].iter_mut() {
+        for z in buf.iter_mut() {
             *z = z.scale(k);
         }
     }
+}
 
-    fn transform(&self, buf: &mut [Complex], inverse: bool) {
-        let n = self.n;
-        let buf = &mut buf[..n];
-        if n <= 1 {
-            return;
+/// Real-input FFT of one fixed even length `n`: `n` real samples to the `n/2 + 1` bins
+/// `X[0..=n/2]` and back (the other bins are their conjugates).
+#[derive(Clone)]
+pub struct RealFft {
+    n: usize,
+    forward: Arc<dyn RealToComplex<f64>>,
+    inverse: Arc<dyn ComplexToReal<f64>>,
+    scratch: Vec<Complex>,
+}
+
+impl fmt::Debug for RealFft {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("RealFft").field("n", &self.n).finish()
+    }
+}
+
+impl RealFft {
+    /// Plans a real FFT of length `n` (even, >= 2).
+    ///
+    /// # Panics
+    /// If `n` is odd or below 2.
+    pub fn new(n: usize) -> RealFft {
+        assert!(
+            n >= 2 && n.is_multiple_of(2),
+            "real FFT length must be even"
+        );
+        let mut planner = RealFftPlanner::<f64>::new();
+        let forward = planner.plan_fft_forward(n);
+        let inverse = planner.plan_fft_inverse(n);
+        let len = forward.get_scratch_len().max(inverse.get_scratch_len());
+        RealFft {
+            n,
+            forward,
+            inverse,
+            scratch: vec![Complex::default(); len],
         }
-        // Bit-reversal permutation.
-        let bits = n.trailing_zeros();
-        for i in 0..n {
-            let j = i.reverse_bits() >> (usize::BITS - bits);
-            if j > i {
-                buf.swap(i, j);
-            }
-        }
-        let mut len = 2;
-        while len <= n {
-            let half = len / 2;
-            let step = n / len;
-            for start in (0..n).step_by(len) {
-                for k in 0..half {
-                    let mut w = self.twiddle[k * step];
-                    if inverse {
-                        w = w.conj();
-                    }
-                    let a = buf[start + k];
-                    let b = buf[start + k + half] * w;
-                    buf[start + k] = a + b;
-                    buf[start + k + half] = a - b;
-                }
-            }
-            len *= 2;
-        }
+    }
+
+    /// The transform length (real samples).
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    /// Always false (a plan has length >= 2); present for API symmetry with `len`.
+    pub fn is_empty(&self) -> bool {
+        false
+    }
+
+    /// Forward transform of `x[..n]` (used as scratch: overwritten) into `spec[..n/2 + 1]`.
+    pub fn forward(&mut self, x: &mut [f64], spec: &mut [Complex]) {
+        // Lengths are the plan's, so the transform cannot fail.
+        let _ = self.forward.process_with_scratch(
+            &mut x[..self.n],
+            &mut spec[..self.n / 2 + 1],
+            &mut self.scratch,
+        );
+    }
+
+    /// Unscaled inverse transform of the Hermitian spectrum `spec[..n/2 + 1]` (used as scratch:
+    /// overwritten; the imaginary parts of bins 0 and n/2 are taken as zero) into `x[..n]`:
+    /// `x = n · IDFT(X)`.
+    pub fn inverse_unscaled(&mut self, spec: &mut [Complex], x: &mut [f64]) {
+        let h = self.n / 2;
+        spec[0].im = 0.0;
+        spec[h].im = 0.0;
+        let _ = self.inverse.process_with_scratch(
+            &mut spec[..h + 1],
+            &mut x[..self.n],
+            &mut self.scratch,
+        );
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::PI;
 
     #[test]
     fn matches_direct_dft() {
@@ -161,18 +162,39 @@ mod tests {
             .map(|j| Complex::new((j as f64 * 0.7).sin() + 0.1 * j as f64, (j as f64).cos()))
             .collect();
         let mut y = x.clone();
-        Fft::new(n).forward(&mut y);
+        let mut f = Fft::new(n);
+        f.forward(&mut y);
         for (k, yk) in y.iter().enumerate() {
             let mut s = Complex::default();
             for (j, xj) in x.iter().enumerate() {
                 let (si, co) = (-2.0 * PI * (j * k) as f64 / n as f64).sin_cos();
-                s = s + *xj * Complex::new(co, si);
+                s += *xj * Complex::new(co, si);
             }
             assert!((s - *yk).norm_sqr() < 1e-18, "bin {k}");
         }
-        Fft::new(n).inverse(&mut y);
+        f.inverse(&mut y);
         for (a, b) in x.iter().zip(&y) {
             assert!((*a - *b).norm_sqr() < 1e-20);
+        }
+    }
+
+    #[test]
+    fn real_fft_matches_the_complex_one_and_inverts() {
+        let n = 64;
+        let x: Vec<f64> = (0..n)
+            .map(|j| (j as f64 * 0.3).sin() + 0.05 * j as f64)
+            .collect();
+        let mut c: Vec<Complex> = x.iter().map(|&v| Complex::new(v, 0.0)).collect();
+        Fft::new(n).forward(&mut c);
+        let mut r = RealFft::new(n);
+        let (mut xr, mut spec) = (x.clone(), vec![Complex::default(); n / 2 + 1]);
+        r.forward(&mut xr, &mut spec);
+        for k in 0..=n / 2 {
+            assert!((spec[k] - c[k]).norm_sqr() < 1e-20, "bin {k}");
+        }
+        r.inverse_unscaled(&mut spec, &mut xr);
+        for (a, b) in x.iter().zip(&xr) {
+            assert!((a - b / n as f64).abs() < 1e-12);
         }
     }
 }

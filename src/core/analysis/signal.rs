@@ -4,7 +4,7 @@
 //! Every function writes into caller-provided buffers, so a detector that allocates its buffers at
 //! construction never allocates afterwards.
 
-use super::fft::{Complex, Fft};
+use super::fft::{Complex, RealFft};
 
 /// Mean of `x` (0 for an empty slice).
 pub fn mean(x: &[f64]) -> f64 {
@@ -211,25 +211,47 @@ pub struct SpectralPeak {
     pub slow_period: Option<f64>,
 }
 
-/// FFT-based auto- and cross-correlation with buffers sized at construction.
+/// Shortest FFT a [`Correlator`] plans.
+const MIN_FFT_LEN: usize = 64;
+
+/// FFT-based auto- and cross-correlation with buffers sized at construction (real-input FFTs).
 #[derive(Debug, Clone)]
 pub struct Correlator {
     capacity: usize,
-    fft: Fft,
+    /// Plans for every power of two from [`MIN_FFT_LEN`] up to the full length (the last): the
+    /// ACF and CCF of a series of n samples use the shortest one ≥ 2n (the same linear
+    /// correlation as any longer one); [`Correlator::band_acf`] always uses the full length,
+    /// whose zero padding sets its periodogram's grid.
+    ffts: Vec<RealFft>,
+    /// Time-domain buffers of the FFT length.
+    x: Vec<f64>,
+    y: Vec<f64>,
+    /// Spectra, `len/2 + 1` bins.
     a: Vec<Complex>,
     b: Vec<Complex>,
+    /// Power spectrum, `len/2 + 1` bins.
+    power: Vec<f64>,
 }
 
 impl Correlator {
     /// A correlator for series of up to `capacity` samples (FFT length: the next power of two
     /// >= 2·capacity, so the circular correlation equals the linear one).
     pub fn new(capacity: usize) -> Correlator {
-        let n = (2 * capacity.max(1)).next_power_of_two();
+        let n = (2 * capacity.max(1)).next_power_of_two().max(2);
+        let mut ffts = Vec::new();
+        let mut len = MIN_FFT_LEN.min(n);
+        while len <= n {
+            ffts.push(RealFft::new(len));
+            len *= 2;
+        }
         Correlator {
             capacity: capacity.max(1),
-            fft: Fft::new(n),
-            a: vec![Complex::default(); n],
-            b: vec![Complex::default(); n],
+            ffts,
+            x: vec![0.0; n],
+            y: vec![0.0; n],
+            a: vec![Complex::default(); n / 2 + 1],
+            b: vec![Complex::default(); n / 2 + 1],
+            power: vec![0.0; n / 2 + 1],
         }
     }
 
@@ -238,24 +260,36 @@ impl Correlator {
         self.capacity
     }
 
+    /// Index in `ffts` of the shortest plan of at least `2n` points.
+    fn plan_for(&self, n: usize) -> usize {
+        let want = 2 * n;
+        self.ffts
+            .iter()
+            .position(|f| f.len() >= want)
+            .unwrap_or(self.ffts.len() - 1)
+    }
+
     /// Normalised (biased) autocorrelation `r(k) = Σ x(t)x(t+k) / Σ x(t)²` of a zero-mean series,
     /// for `k = 0..out.len()`. `x` longer than the capacity is truncated. Returns false (and leaves
     /// `out` zero) if `x` is identically zero.
     pub fn acf(&mut self, x: &[f64], out: &mut [f64]) -> bool {
         let n = x.len().min(self.capacity);
-        self.load(&x[..n]);
-        self.fft.forward(&mut self.a);
-        for z in self.a.iter_mut() {
+        let plan = self.plan_for(n);
+        let fft = &mut self.ffts[plan];
+        let len = fft.len();
+        load(&mut self.x[..len], &x[..n]);
+        fft.forward(&mut self.x, &mut self.a);
+        for z in self.a[..len / 2 + 1].iter_mut() {
             *z = Complex::new(z.norm_sqr(), 0.0);
         }
-        self.fft.inverse(&mut self.a);
-        let r0 = self.a[0].re;
+        fft.inverse_unscaled(&mut self.a, &mut self.x);
+        let r0 = self.x[0];
         out.iter_mut().for_each(|o| *o = 0.0);
         if r0 <= 0.0 || !r0.is_finite() {
             return false;
         }
         for (k, o) in out.iter_mut().enumerate().take(n) {
-            *o = self.a[k].re / r0;
+            *o = self.x[k] / r0;
         }
         true
     }
@@ -266,29 +300,30 @@ impl Correlator {
     /// is identically zero.
     pub fn ccf(&mut self, x: &[f64], y: &[f64], max_lag: usize, out: &mut [f64]) -> bool {
         let n = x.len().min(y.len()).min(self.capacity);
-        let len = self.a.len();
-        self.load(&x[..n]);
-        for (i, z) in self.b.iter_mut().enumerate() {
-            *z = Complex::new(if i < n { y[i] } else { 0.0 }, 0.0);
-        }
+        let plan = self.plan_for(n);
+        let len = self.ffts[plan].len();
         let sxx: f64 = x[..n].iter().map(|v| v * v).sum();
         let syy: f64 = y[..n].iter().map(|v| v * v).sum();
         out.iter_mut().for_each(|o| *o = 0.0);
         if sxx <= 0.0 || syy <= 0.0 || !(sxx * syy).is_finite() {
             return false;
         }
-        self.fft.forward(&mut self.a);
-        self.fft.forward(&mut self.b);
-        for (a, b) in self.a.iter_mut().zip(&self.b) {
+        let fft = &mut self.ffts[plan];
+        load(&mut self.x[..len], &x[..n]);
+        load(&mut self.y[..len], &y[..n]);
+        fft.forward(&mut self.x, &mut self.a);
+        fft.forward(&mut self.y, &mut self.b);
+        for (a, b) in self.a[..len / 2 + 1].iter_mut().zip(&self.b) {
             *a = a.conj() * *b;
         }
-        self.fft.inverse(&mut self.a);
-        let norm = (sxx * syy).sqrt();
+        fft.inverse_unscaled(&mut self.a, &mut self.x);
+        // The unscaled inverse is len times the correlation.
+        let norm = (sxx * syy).sqrt() * len as f64;
         let max_lag = max_lag.min(n.saturating_sub(1));
         for tau in 0..=max_lag {
-            out[max_lag + tau] = self.a[tau].re / norm;
+            out[max_lag + tau] = self.x[tau] / norm;
             if tau > 0 {
-                out[max_lag - tau] = self.a[len - tau].re / norm;
+                out[max_lag - tau] = self.x[len - tau] / norm;
             }
         }
         true
@@ -313,16 +348,17 @@ impl Correlator {
         if n < 4 {
             return None;
         }
-        self.load(&x[..n]);
-        self.fft.forward(&mut self.a);
-        let m = self.a.len();
+        let fft = self.ffts.last_mut().expect("at least one plan");
+        load(&mut self.x, &x[..n]);
+        fft.forward(&mut self.x, &mut self.a);
+        let m = self.x.len();
         let half = m / 2;
-        // Power in b (re), smoothed over ±w bins (the zero padding interpolates by M/N).
+        // Power, smoothed over ±w bins when searched (the zero padding interpolates by M/N).
         let w = (m / n).max(1);
         let mut total = 0.0;
         for k in 0..=half {
             let p = self.a[k].norm_sqr();
-            self.b[k] = Complex::new(p, 0.0);
+            self.power[k] = p;
             total += if k == 0 || k == half { p } else { 2.0 * p };
         }
         if total <= 0.0 || !total.is_finite() {
@@ -337,7 +373,7 @@ impl Correlator {
         for k in k_lo..=k_hi {
             let lo = k.saturating_sub(w).max(1);
             let hi = (k + w).min(half);
-            let s: f64 = (lo..=hi).map(|j| self.b[j].re).sum::<f64>() / (hi - lo + 1) as f64;
+            let s: f64 = self.power[lo..=hi].iter().sum::<f64>() / (hi - lo + 1) as f64;
             if s > best {
                 best = s;
                 k0 = k;
@@ -345,7 +381,7 @@ impl Correlator {
         }
         let (mut slow, mut slow_best, mut k_slow) = (0.0, 0.0, 0usize);
         for k in 1..k_lo.min(half + 1) {
-            let p = self.b[k].re;
+            let p = self.power[k];
             slow += 2.0 * p;
             if p > slow_best {
                 slow_best = p;
@@ -354,27 +390,28 @@ impl Correlator {
         }
         let f_lo = k0 as f64 / band;
         let f_hi = k0 as f64 * band;
+        // Keep the band's bins (their mirror images k' = M − k alike: a Hermitian spectrum).
         let mut in_band = 0.0;
-        for k in 0..m {
-            let kk = if k <= half { k } else { m - k } as f64;
-            if kk < f_lo || kk > f_hi || kk == 0.0 {
+        for k in 0..=half {
+            let kk = k as f64;
+            if kk < f_lo || kk > f_hi || k == 0 {
                 self.a[k] = Complex::default();
             } else {
-                let p = self.a[k].norm_sqr();
-                in_band += p;
+                let p = self.power[k];
+                in_band += if k == half { p } else { 2.0 * p };
                 self.a[k] = Complex::new(p, 0.0);
             }
         }
         if in_band <= 0.0 {
             return None;
         }
-        self.fft.inverse(&mut self.a);
-        let r0 = self.a[0].re;
+        fft.inverse_unscaled(&mut self.a, &mut self.x);
+        let r0 = self.x[0];
         if r0 <= 0.0 || !r0.is_finite() {
             return None;
         }
         for (k, o) in out.iter_mut().enumerate().take(n) {
-            *o = self.a[k].re / r0;
+            *o = self.x[k] / r0;
         }
         Some(SpectralPeak {
             period: m as f64 / k0 as f64,
@@ -384,12 +421,12 @@ impl Correlator {
             slow_period: (k_slow > 0).then(|| m as f64 / k_slow as f64),
         })
     }
+}
 
-    fn load(&mut self, x: &[f64]) {
-        for (i, z) in self.a.iter_mut().enumerate() {
-            *z = Complex::new(if i < x.len() { x[i] } else { 0.0 }, 0.0);
-        }
-    }
+/// `x` into the FFT buffer `buf`, zero-padded.
+fn load(buf: &mut [f64], x: &[f64]) {
+    buf[..x.len()].copy_from_slice(x);
+    buf[x.len()..].iter_mut().for_each(|v| *v = 0.0);
 }
 
 #[cfg(test)]

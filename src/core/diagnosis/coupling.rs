@@ -134,8 +134,8 @@ pub fn harmonic_coupling(
         let x1cu = x1sq * x1;
         let q2 = x1sq * x2.conj();
         let q3 = x1cu * x3.conj();
-        b2n = b2n + q2;
-        t3n = t3n + q3;
+        b2n += q2;
+        t3n += q3;
         let (e1, e2, e3) = (x1.norm_sqr(), x2.norm_sqr(), x3.norm_sqr());
         p1 += e1;
         p11 += e1 * e1;

@@ -96,26 +96,7 @@ pub fn second_difference(
     }
     let m4 = d.iter().map(|v| v.powi(4)).sum::<f64>() / m as f64;
     let ll_gauss = -0.5 * (2.0 * std::f64::consts::PI).ln() - 0.5;
-    let (mut best, mut best_mu) = (ll_gauss, 0.0);
-    for i in 1..200 {
-        let mu = i as f64 * 0.005;
-        let s2 = 1.0 - mu * mu;
-        let norm = -0.5 * (2.0 * std::f64::consts::PI * s2).ln();
-        let ll = d
-            .iter()
-            .map(|&x| {
-                let (u, v) = ((x - mu) * (x - mu), (x + mu) * (x + mu));
-                let lo = u.min(v);
-                // log(½e^{-u/2s²} + ½e^{-v/2s²}) computed stably.
-                norm - lo / (2.0 * s2) + (0.5 + 0.5 * (-(u.max(v) - lo) / (2.0 * s2)).exp()).ln()
-            })
-            .sum::<f64>()
-            / m as f64;
-        if ll > best {
-            best = ll;
-            best_mu = mu;
-        }
-    }
+    let (best, best_mu) = camel_fit(d, ll_gauss);
     Some(SecondDifference {
         camel_gain: best - ll_gauss,
         camel_offset: best_mu,
@@ -124,10 +105,185 @@ pub fn second_difference(
     })
 }
 
+/// Steps of the camel fit's grid: μ = i·[`MU_STEP`] for i = 1 … `MU_STEPS − 1`.
+const MU_STEPS: usize = 200;
+/// Spacing of the camel fit's grid of hump positions μ.
+const MU_STEP: f64 = 0.005;
+/// Every `COARSE`-th grid point is scored first; the grid points within `COARSE` steps of the best
+/// of them are then scored too.
+const COARSE: usize = 8;
+
+/// Mean log-likelihood of the symmetric two-Gaussian mixture `½N(−μ, s²) + ½N(μ, s²)`,
+/// `s² = 1 − μ²`, over the absolute values `ax` of a standardised series whose mean square is `q`
+/// and mean absolute value `a`. With `u = (x − μ)²`, `v = (x + μ)²`: `min(u, v) = (|x| − μ)²` and
+/// `|u − v| = 4|x|μ`, so `log(½e^{−u/2s²} + ½e^{−v/2s²}) = −(|x| − μ)²/2s² + log(½ + ½e^{−2|x|μ/s²})`,
+/// whose first term only needs `q` and `a`.
+fn camel_log_likelihood(ax: &[f64], q: f64, a: f64, mu: f64) -> f64 {
+    let s2 = 1.0 - mu * mu;
+    let norm = -0.5 * (2.0 * std::f64::consts::PI * s2).ln();
+    let c = 2.0 * mu / s2;
+    let t = mix_table();
+    let mix = ax.iter().map(|&x| t.at(c * x)).sum::<f64>() / ax.len() as f64;
+    norm - (q - 2.0 * mu * a + mu * mu) / (2.0 * s2) + mix
+}
+
+/// Knots of [`MixTable`] per unit of y.
+const MIX_KNOTS_PER_UNIT: f64 = 256.0;
+/// Largest y tabulated: beyond it `g(y) = log ½` to double precision (e^{−40} ≈ 4·10⁻¹⁸).
+const MIX_Y_MAX: f64 = 40.0;
+/// Knots of [`MixTable`].
+const MIX_KNOTS: usize = (MIX_Y_MAX * MIX_KNOTS_PER_UNIT) as usize + 1;
+
+/// `g(y) = log(½ + ½e^{−y})`, y ≥ 0, and its slope `g′(y) = −1/(1 + e^{y})` at knots 1/256
+/// apart, for cubic Hermite interpolation (error below 10⁻¹³: |g⁗| ≤ 1/8, step⁴/384·|g⁗| ≈
+/// 8·10⁻¹⁴, small beside the likelihood differences of neighbouring grid points, ≈ μ⁴ ≥ 6·10⁻¹⁰
+/// near μ = 0; with knots 1/64 apart, loops without a camel got μ = 0.005 instead of 0). It
+/// replaces one `exp` and one `log` per sample and grid point of the camel fit.
+struct MixTable {
+    /// (g, g′) per knot.
+    knots: Vec<[f64; 2]>,
+}
+
+impl MixTable {
+    #[inline]
+    fn at(&self, y: f64) -> f64 {
+        let u = y * MIX_KNOTS_PER_UNIT;
+        if u >= (MIX_KNOTS - 1) as f64 {
+            return self.knots[MIX_KNOTS - 1][0];
+        }
+        let i = u as usize;
+        let t = u - i as f64;
+        let h = 1.0 / MIX_KNOTS_PER_UNIT;
+        let ([p0, s0], [p1, s1]) = (self.knots[i], self.knots[i + 1]);
+        let (m0, m1) = (s0 * h, s1 * h);
+        let t2 = t * t;
+        let t3 = t2 * t;
+        (2.0 * t3 - 3.0 * t2 + 1.0) * p0
+            + (t3 - 2.0 * t2 + t) * m0
+            + (-2.0 * t3 + 3.0 * t2) * p1
+            + (t3 - t2) * m1
+    }
+}
+
+/// The table (164 kB), built on first use. [`crate::diagnosis::Workspace::new`] builds it, so
+/// that an assessment in the daemon's tick never allocates.
+fn mix_table() -> &'static MixTable {
+    static TABLE: std::sync::OnceLock<MixTable> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let mut knots: Vec<[f64; 2]> = (0..MIX_KNOTS)
+            .map(|i| {
+                let y = i as f64 / MIX_KNOTS_PER_UNIT;
+                [(0.5 + 0.5 * (-y).exp()).ln(), -1.0 / (1.0 + y.exp())]
+            })
+            .collect();
+        knots[MIX_KNOTS - 1][0] = 0.5f64.ln();
+        MixTable { knots }
+    })
+}
+
+/// Builds the camel fit's table now (at configuration time) rather than in the first fit.
+pub fn prepare() {
+    mix_table();
+}
+
+/// Best camel fit of the standardised series `d` (overwritten with its absolute values) on the
+/// grid μ = 0.005 … 0.995: (mean log-likelihood, μ), or (`ll_gauss`, 0) if no μ beats the
+/// Gaussian. The likelihood is a mean over the whole record, smooth in μ: the grid is scored
+/// coarse to fine (every [`COARSE`]-th point, then the points around the best: 40 of 199), which
+/// gave the same maximum as scoring every point on the 10 000 corpus loops and the real data
+/// (docs/diagnosis.md, "Cost").
+fn camel_fit(d: &mut [f64], ll_gauss: f64) -> (f64, f64) {
+    let m = d.len() as f64;
+    let q = d.iter().map(|v| v * v).sum::<f64>() / m;
+    d.iter_mut().for_each(|v| *v = v.abs());
+    let a = d.iter().sum::<f64>() / m;
+    let ll = |i: usize| camel_log_likelihood(d, q, a, i as f64 * MU_STEP);
+    let (mut best_i, mut best_c) = (0usize, f64::NEG_INFINITY);
+    for i in (1..MU_STEPS).step_by(COARSE).chain([MU_STEPS - 1]) {
+        let l = ll(i);
+        if l > best_c {
+            best_c = l;
+            best_i = i;
+        }
+    }
+    let lo = best_i.saturating_sub(COARSE).max(1);
+    let hi = (best_i + COARSE).min(MU_STEPS - 1);
+    let (mut best, mut best_mu) = (ll_gauss, 0.0);
+    for i in lo..=hi {
+        let l = if i == best_i { best_c } else { ll(i) };
+        if l > best {
+            best = l;
+            best_mu = i as f64 * MU_STEP;
+        }
+    }
+    (best, best_mu)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::f64::consts::PI;
+
+    /// The exact fit: every grid point, `exp` and `log` per sample (the formula as first written).
+    fn full_grid(d: &[f64], ll_gauss: f64) -> (f64, f64) {
+        let m = d.len() as f64;
+        let (mut best, mut best_mu) = (ll_gauss, 0.0);
+        for i in 1..MU_STEPS {
+            let mu = i as f64 * MU_STEP;
+            let s2 = 1.0 - mu * mu;
+            let norm = -0.5 * (2.0 * PI * s2).ln();
+            let ll = d
+                .iter()
+                .map(|&x| {
+                    let (u, v) = ((x - mu) * (x - mu), (x + mu) * (x + mu));
+                    let lo = u.min(v);
+                    norm - lo / (2.0 * s2)
+                        + (0.5 + 0.5 * (-(u.max(v) - lo) / (2.0 * s2)).exp()).ln()
+                })
+                .sum::<f64>()
+                / m;
+            if ll > best {
+                best = ll;
+                best_mu = mu;
+            }
+        }
+        (best, best_mu)
+    }
+
+    #[test]
+    fn coarse_to_fine_tabulated_fit_matches_the_full_grid() {
+        let ll_gauss = -0.5 * (2.0 * PI).ln() - 0.5;
+        let mut seed = 12345u64;
+        let mut noise = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let n = 2000;
+        let series: Vec<Vec<f64>> = vec![
+            (0..n).map(|k| (k as f64 * 0.05).sin()).collect(),
+            (0..n)
+                .map(|k| (k as f64 * 0.05).sin() + 0.5 * noise())
+                .collect(),
+            (0..n).map(|_| noise() + noise() + noise()).collect(),
+            (0..n)
+                .map(|k| if k % 97 == 0 { 8.0 } else { 0.1 * noise() })
+                .collect(),
+            (0..n)
+                .map(|k| if (k / 50) % 2 == 0 { 1.0 } else { -1.0 } + 0.2 * noise())
+                .collect(),
+        ];
+        for (j, x) in series.iter().enumerate() {
+            let m = x.iter().sum::<f64>() / n as f64;
+            let sd = (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / n as f64).sqrt();
+            let mut d: Vec<f64> = x.iter().map(|v| (v - m) / sd).collect();
+            let (want, want_mu) = full_grid(&d, ll_gauss);
+            let (got, got_mu) = camel_fit(&mut d, ll_gauss);
+            assert_eq!(got_mu, want_mu, "series {j}");
+            assert!((got - want).abs() < 1e-9, "series {j}: {got} vs {want}");
+        }
+    }
 
     #[test]
     fn parabolic_arcs_are_gaussian_sine_is_camel() {

@@ -522,6 +522,7 @@ impl Workspace {
     /// Buffers for windows of up to `capacity` samples.
     pub fn new(capacity: usize) -> Workspace {
         let c = capacity.max(MIN_SAMPLES);
+        distribution::prepare();
         Workspace {
             capacity: c,
             e: vec![0.0; c],
@@ -607,7 +608,7 @@ pub fn diagnose_with(
     let n = len.min(ws.capacity);
     let (sp, pv, op) = (&sp[len - n..len], &pv[len - n..len], &op[len - n..len]);
     if cfg.design != Design::Learned || n <= WORK_LEN {
-        return diagnose_series(sp, pv, op, h, cfg, ws, 1);
+        return diagnose_series(sp, pv, op, h, cfg, ws, 1, None);
     }
     let finite = sp.iter().chain(pv).chain(op).all(|v| v.is_finite());
     let m = n.div_ceil(WORK_LEN);
@@ -618,6 +619,8 @@ pub fn diagnose_with(
         crate::analysis::signal::decimate_into(&src[start..], m, dst);
     }
     let mut use_dec = true;
+    // The decimated record's detection, while ws.e still holds its detrended error.
+    let mut known = None;
     if finite {
         // Is the cycle still visible after block averaging?
         for i in 0..nd {
@@ -639,6 +642,8 @@ pub fn diagnose_with(
             if raw.oscillating && (fast || !det.oscillating) {
                 use_dec = false;
             }
+        } else {
+            known = Some(det);
         }
     }
     let mut d = if use_dec {
@@ -650,10 +655,11 @@ pub fn diagnose_with(
             cfg,
             ws,
             m,
+            known,
         )
     } else {
         let k = n - WORK_LEN;
-        diagnose_series(&sp[k..], &pv[k..], &op[k..], h, cfg, ws, 1)
+        diagnose_series(&sp[k..], &pv[k..], &op[k..], h, cfg, ws, 1, None)
     };
     ws.dec = dec;
     d.samples = n;
@@ -661,6 +667,10 @@ pub fn diagnose_with(
     d
 }
 
+/// The diagnosis of one (possibly decimated) series. `known`: the detection of this very series
+/// (learned design), already run by [`diagnose_with`] with its detrended error in `ws.e`; it is
+/// then not run again.
+#[allow(clippy::too_many_arguments)]
 fn diagnose_series(
     sp: &[f64],
     pv: &[f64],
@@ -669,6 +679,7 @@ fn diagnose_series(
     cfg: &DiagnosisConfig,
     ws: &mut Workspace,
     decimation: usize,
+    known: Option<Detection>,
 ) -> Diagnosis {
     let n = sp.len().min(pv.len()).min(op.len());
     let learned = cfg.design == Design::Learned;
@@ -726,8 +737,13 @@ fn diagnose_series(
         d.oscillation.hagglund = Some(hg.status());
     }
     let reg = if learned {
-        detrend_into(&ws.a[..n], &mut ws.e);
-        let det = detect(&ws.e[..n], &mut ws.acf, &mut ws.corr);
+        let det = match known {
+            Some(det) => det,
+            None => {
+                detrend_into(&ws.a[..n], &mut ws.e);
+                detect(&ws.e[..n], &mut ws.acf, &mut ws.corr)
+            }
+        };
         d.oscillation.detection = Some(det);
         det.regularity
             .filter(|_| det.oscillating)
