@@ -17,8 +17,8 @@
 //!
 //! The machine (`nproc`, CPU model, load average) is printed first. Inputs are recorded
 //! closed-loop runs of `config/paper.toml`; the diagnoser's window is filled before timing.
-//! Nothing allocates inside the timed closures (tests/alloc_free.rs and tests/auto_no_alloc.rs
-//! check that for the diagnosis; `realfft`/`rustfft` process with the scratch planned with them).
+//! Nothing allocates inside the timed closures (tests/it/alloc_free.rs and
+//! tests/it/auto_no_alloc.rs check that for the diagnosis; `realfft`/`rustfft` process with the scratch planned with them).
 
 use divan::{black_box, Bencher};
 use std::path::Path;
