@@ -6,10 +6,10 @@
 
 use crate::compensator::{Compensator, Method};
 use crate::valve::Span;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Quality of a valve command, as published to the plant.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 #[repr(u8)]
 pub enum Quality {
@@ -21,7 +21,8 @@ pub enum Quality {
     BadInput = 2,
     /// Compensation bypassed (shutdown or operator): u = OP.
     Bypass = 3,
-    // 4 is the gateway's `no_command` (`gateway::state::QUALITY_NO_COMMAND`), never sent here.
+    // 4 is the gateway's `no_command` (`stictiond_wire::ipc::quality_code::NO_COMMAND`), never
+    // sent here.
     /// The compensator produced a non-finite or out-of-span f_k or u (a fault inside the
     /// daemon, e.g. a parameter that overflows): pass-through of this sample's OP.
     BadOutput = 5,
@@ -67,7 +68,7 @@ impl Quality {
 }
 
 /// Commands per quality (status).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct QualityCounts {
     /// `good`.
     pub good: u64,
@@ -111,7 +112,7 @@ pub struct Decision {
 }
 
 /// Event counters of one loop (monotonic).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Counters {
     /// OP samples accepted.
     pub samples: u64,

@@ -1,7 +1,8 @@
 //! # stictiond-plant
 //!
 //! The plant side: the HIL plant process (this module), the demo ([`demo`]), replay of recorded
-//! valve data ([`replay`]) and run reports with figures ([`report`]).
+//! valve data ([`replay`]) and run reports with figures ([`report`]); every CSV they read goes
+//! through [`csv_table`], loop data and the labelled data set through [`dataset`].
 //!
 //! The HIL plant process (`plantsim run`): PI + valve + process per loop on one side of the
 //! channel, the daemon on the other. The loop is written once (`hil.rs`) over a transport trait
@@ -24,6 +25,8 @@ use std::sync::atomic::AtomicBool;
 use thiserror::Error;
 
 pub mod corpus;
+pub mod csv_table;
+pub mod dataset;
 pub mod demo;
 mod hil;
 mod iceoryx;

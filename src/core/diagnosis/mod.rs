@@ -42,10 +42,10 @@ pub mod distribution;
 pub mod ellipse;
 pub mod evaluate;
 pub mod features;
-pub mod io;
 pub mod model;
 pub mod qualitative;
 pub mod report;
+pub mod series;
 pub mod stuck;
 
 use crate::analysis::oscillation::{
@@ -65,6 +65,7 @@ pub use ellipse::ApparentStiction;
 pub use features::{Features, FEATURE_NAMES, N_FEATURES};
 pub use model::{Explanation, Model};
 pub use qualitative::MovementPatterns;
+pub use series::{LoopData, SampleTimeError};
 pub use stuck::StuckPeriods;
 
 /// Longest series the learned design analyses: longer windows are block-averaged down to at most
@@ -132,7 +133,7 @@ impl LoopType {
 }
 
 /// One index's opinion.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Vote {
     /// The index points to stiction.
@@ -155,7 +156,7 @@ impl Vote {
 }
 
 /// The combined verdict.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Verdict {
     /// The oscillation is caused by valve stiction.
@@ -178,7 +179,7 @@ impl Verdict {
 }
 
 /// Why the verdict is what it is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Reason {
     /// Fewer than [`MIN_SAMPLES`] samples.
