@@ -62,6 +62,9 @@ impl NotifySocket {
             {
                 None
             }
+            // A signal for another test in this binary interrupted the wait: no datagram, the
+            // caller waits on with the time it has left.
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => Some(Vec::new()),
             Err(e) => panic!("notify socket: {e}"),
         }
     }
@@ -93,6 +96,7 @@ impl NotifySocket {
                     }
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
                 Err(e) => panic!("notify socket: {e}"),
             }
         }
