@@ -5,16 +5,29 @@
 //! [`crate::valve`], FOPDT or integrating process) and diagnosed with the learned design, which
 //! gives the feature vector. Draws (all independent, log-uniform where written logU):
 //!
-//! * process: 70 % self-regulating, K ∈ logU[0.3, 5], τ = h·logU[2, 200], θ = max(h, τ·logU[0.02, 1]);
-//!   30 % integrating, K = 1/(h·logU[20, 2000]) (PV units per %·s), θ = h·logU[1, 30];
+//! * process: 65 % self-regulating, K ∈ logU[0.3, 5], τ = h·logU[2, 200], θ = max(h, τ·logU[0.02, 1]);
+//!   35 % integrating, K = 1/(h·logU[20, 2000]) (PV units per %·s), θ = h·logU[1, 30];
 //!   h ∈ {0.1, 0.5, 1, 2, 5} s;
 //! * tuning: SIMC with λ = θ·logU[0.1, 5] (near-unstable → sluggish), Kc × logU[0.8, 1.4];
+//!   then, on 15 % of the loops (sticky or not alike), *near-unstable*: Kc = K_u·U[0.55, 0.85],
+//!   K_u the ultimate gain of the PI (SIMC Tᵢ) on the continuous process with θ + h/2 of delay
+//!   (phase crossover found by bisection): a lightly damped loop that rings at its own frequency;
 //! * valve: 55 % sticky (Choudhury, Kano, He equally; S ∈ U[0.3, 10] %, J = S·U[0, 1]), else linear;
 //! * PV noise: none (15 %) or σ = logU[0.01, 3] × the noise-free cycle's PV standard deviation
 //!   (or the PV scale of a 2 % OP move for a loop without one);
-//! * external PV disturbance: sine, square, random (first-order filtered noise) or drift (random
-//!   walk), on 80 % of linear loops and 35 % of sticky ones, amplitude logU[0.2, 5] × the PV scale,
-//!   period h·logU[8, N/4];
+//! * external disturbance on 85 % of linear loops and 35 % of sticky ones, the same draws for
+//!   both: shape sine 20 %, square 15 %, sawtooth 15 %, *upstream* 15 % (the PV of another
+//!   sticky loop, see below), random (first-order filtered noise) 20 %, drift (random walk) 15 %;
+//!   amplitude logU[0.2, 5] × the PV scale, period h·logU[8, N/4]. It enters (issue 15, round 2)
+//!   added to PV (40 %), added to PV through a first-order lag of time constant
+//!   period·U[0.05, 0.5] (30 %), or as a load at the process input (30 %; amplitude
+//!   logU[0.2, 5] × 2 % OP), so that it reaches PV through the loop's own process. A linear
+//!   valve with any of them is *not stiction*: clean, regular, non-sinusoidal cycles of linear
+//!   loops are in the corpus so that oscillation quality alone is no stiction evidence;
+//! * upstream disturbance: a second loop simulated in lock-step with the same plant model: FOPDT
+//!   K = 1, τ = period/8, θ = max(h, τ·U[0.1, 0.5]), a Choudhury, Kano or He valve with
+//!   S ∈ U[1, 8] %, J = S·U[0, 1], SIMC PI with λ = θ·logU[0.5, 3]; its PV (a stick–slip cycle
+//!   whose period is its own, about the drawn one) divided by S, times the amplitude;
 //! * setpoint step (20 %) and load step (20 %, ±U[1, 8] % OP) at a random sample of the record;
 //! * record length N ∈ {1000, 2000, 4000, 8000} samples after a warm-up of max(300, 5(τ+θ)/h).
 //!
@@ -87,6 +100,22 @@ pub enum Shape {
     Random,
     /// Random walk.
     Drift,
+    /// Sawtooth (slow rise, sudden fall).
+    Sawtooth,
+    /// The PV of another loop with a sticky valve (a stick–slip cycle), see the module docs.
+    Upstream,
+}
+
+/// Where an external disturbance enters the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Entry {
+    /// Added to PV.
+    Pv,
+    /// Added to PV through a first-order lag.
+    PvLag,
+    /// A load at the process input (% OP), filtered by the process itself.
+    Load,
 }
 
 /// One corpus loop: everything needed to simulate it again.
@@ -125,6 +154,17 @@ pub struct LoopSpec {
     pub dist_amplitude: f64,
     /// Period, s.
     pub dist_period: f64,
+    /// PV scale of a 2 % OP move (the unit of the relative amplitudes).
+    pub pv_scale: f64,
+    /// Where the disturbance enters.
+    pub dist_entry: Entry,
+    /// Time constant of the PV-side lag (entry `PvLag`), s.
+    pub dist_lag: f64,
+    /// Kc set to a fraction of the ultimate gain (near-unstable tuning).
+    pub near_unstable: bool,
+    /// The upstream loop (shape `Upstream`).
+    #[serde(skip)]
+    pub upstream: Option<SimConfig>,
     /// Warm-up samples (not recorded).
     pub warmup: usize,
     /// Recorded samples.
@@ -152,7 +192,7 @@ impl LoopSpec {
     pub fn draw(seed: u64, index: u64) -> LoopSpec {
         let mut r = Rng::new(seed.wrapping_mul(0x1000_0000_01B3) ^ index.wrapping_mul(0x9E37));
         let h = SAMPLE_TIMES[(r.uniform() * 5.0) as usize % 5];
-        let integrating = r.chance(0.3);
+        let integrating = r.chance(0.35);
         let (k, tau, theta) = if integrating {
             (
                 1.0 / (h * r.log_range(20.0, 2000.0)),
@@ -190,14 +230,36 @@ impl LoopSpec {
             r.log_range(0.01, 3.0)
         };
         let samples = LENGTHS[(r.uniform() * 4.0) as usize % 4];
-        let dist = if r.chance(if sticky { 0.35 } else { 0.8 }) {
-            [Shape::Sine, Shape::Square, Shape::Random, Shape::Drift]
-                [(r.uniform() * 4.0) as usize % 4]
+        let dist = if r.chance(if sticky { 0.35 } else { 0.85 }) {
+            let u = r.uniform();
+            match u {
+                _ if u < 0.20 => Shape::Sine,
+                _ if u < 0.35 => Shape::Square,
+                _ if u < 0.50 => Shape::Sawtooth,
+                _ if u < 0.65 => Shape::Upstream,
+                _ if u < 0.85 => Shape::Random,
+                _ => Shape::Drift,
+            }
         } else {
             Shape::None
         };
         let dist_amp_rel = r.log_range(0.2, 5.0);
         let dist_period = h * r.log_range(8.0, samples as f64 / 4.0);
+        let u = r.uniform();
+        let dist_entry = if u < 0.4 {
+            Entry::Pv
+        } else if u < 0.7 {
+            Entry::PvLag
+        } else {
+            Entry::Load
+        };
+        let dist_lag = dist_period * r.range(0.05, 0.5);
+        let near_unstable = r.chance(0.15);
+        if near_unstable {
+            let dead = theta + h / 2.0;
+            kc = r.range(0.55, 0.85) * ultimate_gain(k, tau, dead, ti, integrating);
+        }
+        let upstream = (dist == Shape::Upstream).then(|| upstream_loop(&mut r, h, dist_period));
         let warmup = (5.0 * (tau + theta) / h).clamp(300.0, 20_000.0) as usize;
         let total = (warmup + samples) as u64;
         let sp_step = if r.chance(0.2) {
@@ -287,6 +349,11 @@ impl LoopSpec {
             disturbance: dist,
             dist_amplitude: dist_amp_rel * scale,
             dist_period,
+            pv_scale: scale,
+            dist_entry,
+            dist_lag,
+            near_unstable,
+            upstream,
             warmup,
             samples,
             stiction: sticky,
@@ -307,6 +374,15 @@ impl LoopSpec {
         // over the record.
         let rand_gain = a / std::f64::consts::SQRT_2 * (1.0 - alpha * alpha).sqrt();
         let walk = a / (self.samples as f64).sqrt();
+        // A load enters in % OP: the same relative amplitude times a 2 % OP move.
+        let a_load = a / self.pv_scale * 2.0;
+        let beta = (-h / self.dist_lag.max(h)).exp();
+        let mut lagged = 0.0f64;
+        let mut up = match &self.upstream {
+            Some(c) => Some(Plant::new(c).ok()?),
+            None => None,
+        };
+        let up_s = self.upstream.as_ref().map_or(1.0, |c| c.valve.s.max(0.1));
         rec.sp.clear();
         rec.pv.clear();
         rec.op.clear();
@@ -327,10 +403,27 @@ impl LoopSpec {
                         state += walk * r.gaussian();
                         state
                     }
+                    Shape::Sawtooth => a * (2.0 * (t / self.dist_period).fract() - 1.0),
+                    Shape::Upstream => match &mut up {
+                        Some(u) => {
+                            let o = u.measure();
+                            u.actuate(None);
+                            a * (o.pv - o.sp) / up_s
+                        }
+                        None => 0.0,
+                    },
                 }
             };
-            let out = plant.measure_with(d);
-            plant.actuate_with(None, 0.0);
+            let (d_pv, d_load) = match self.dist_entry {
+                Entry::Pv => (d, 0.0),
+                Entry::PvLag => {
+                    lagged = beta * lagged + (1.0 - beta) * d;
+                    (lagged, 0.0)
+                }
+                Entry::Load => (0.0, if a > 0.0 { d * a_load / a } else { 0.0 }),
+            };
+            let out = plant.measure_with(d_pv);
+            plant.actuate_with(None, d_load);
             if !out.pv.is_finite() || out.pv.abs() > 1e9 {
                 return None;
             }
@@ -381,6 +474,93 @@ impl LoopSpec {
         s.valve = ModelKind::Linear;
         let _ = s.run(0.0, false, &mut rec);
         (s, rec)
+    }
+}
+
+/// Ultimate gain of a PI controller with integral time `ti` on the continuous process
+/// K·e^{−θs}/(τs + 1) (`tau` > 0) or K·e^{−θs}/s (`integrating`): the gain at the frequency where
+/// the open loop's phase is −180° (bisection on the frequency; the phase falls monotonically).
+pub fn ultimate_gain(k: f64, tau: f64, theta: f64, ti: f64, integrating: bool) -> f64 {
+    use std::f64::consts::{FRAC_PI_2, PI};
+    let phase = |w: f64| {
+        let pi = (w * ti).atan() - FRAC_PI_2;
+        let g = if integrating {
+            -FRAC_PI_2 - w * theta
+        } else {
+            -(w * tau).atan() - w * theta
+        };
+        pi + g
+    };
+    let (mut lo, mut hi) = (1e-9 / theta.max(1e-9), 1e3 / theta.max(1e-9));
+    for _ in 0..200 {
+        let mid = (lo * hi).sqrt();
+        if phase(mid) > -PI {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    let w = (lo * hi).sqrt();
+    let pi_mag = (1.0 + 1.0 / (w * ti).powi(2)).sqrt();
+    let g_mag = if integrating {
+        k / w
+    } else {
+        k / (1.0 + (w * tau).powi(2)).sqrt()
+    };
+    1.0 / (pi_mag * g_mag)
+}
+
+/// The upstream loop of an `Upstream` disturbance (module docs): a sticky FOPDT loop at sample
+/// time `h` whose stick–slip cycle has about `period` s.
+fn upstream_loop(r: &mut Rng, h: f64, period: f64) -> SimConfig {
+    let tau = (period / 8.0).max(h);
+    let theta = ((tau * r.range(0.1, 0.5)) / h).round().max(1.0) * h;
+    let lambda = theta * r.log_range(0.5, 3.0);
+    let model =
+        [ModelKind::Choudhury, ModelKind::Kano, ModelKind::He][(r.uniform() * 3.0) as usize % 3];
+    let s = r.range(1.0, 8.0);
+    let j = s * r.range(0.2, 1.0);
+    SimConfig {
+        run: RunConfig {
+            samples: u64::MAX / 2,
+            sample_time: h,
+            ..RunConfig::default()
+        },
+        controller: ControllerConfig {
+            kc: tau / (lambda + theta),
+            ti: tau.min(4.0 * (lambda + theta)),
+            out_min: 0.0,
+            out_max: 100.0,
+            bias: 50.0,
+        },
+        valve: ValveConfig {
+            model,
+            s,
+            j,
+            span_min: 0.0,
+            span_max: 100.0,
+        },
+        process: ProcessConfig {
+            kind: ProcessKind::Fopdt,
+            gain: 1.0,
+            time_constant: tau,
+            dead_time: theta,
+        },
+        // A setpoint away from the initial steady state starts the cycle.
+        setpoint: SetpointConfig {
+            value: 0.5 * s,
+            step: 0.0,
+            step_at: 0,
+        },
+        disturbance: DisturbanceConfig {
+            noise_std: 0.002 * s,
+            noise_seed: r.next_u64(),
+            ..DisturbanceConfig::default()
+        },
+        compensator: Default::default(),
+        metrics: Default::default(),
+        paper: None,
+        hil: Default::default(),
     }
 }
 
@@ -515,13 +695,31 @@ pub fn held_out(row: &Row) -> bool {
     row.spec.index % 5 == 4
 }
 
-/// Fits the two regressions (self-regulating, integrating) on the oscillating rows given.
-pub fn fit(rows: &[&Row], l2: f64, p_no: f64, p_yes: f64) -> Model {
+/// The oscillation-quality features (indices in [`crate::diagnosis::features::FEATURE_NAMES`]):
+/// log₁₀ r, band ACF, band power share, noise/amplitude and period spread. They say how clean and
+/// regular a cycle is, which a linear loop with a clean external cycle shares with a sticky one.
+pub const QUALITY_FEATURES: [usize; 5] = [9, 10, 11, 12, 13];
+
+/// Largest loss of cross-validated balanced accuracy accepted for a model without the
+/// [`QUALITY_FEATURES`] (fixed before its first run, issue 15 round 2): within it the model that
+/// does not reward oscillation quality is shipped.
+pub const QUALITY_TOLERANCE: f64 = 0.01;
+
+/// Fits the two regressions (self-regulating, integrating) on the oscillating rows given; with
+/// `masked` the [`QUALITY_FEATURES`] are held at 0 (weight 0, no contribution).
+pub fn fit(rows: &[&Row], l2: f64, p_no: f64, p_yes: f64, masked: bool) -> Model {
     let part = |int: bool| {
         let (x, y): (Vec<Features>, Vec<bool>) = rows
             .iter()
             .filter(|r| (r.spec.loop_type == LoopType::Integrating) == int)
-            .filter_map(|r| r.features.map(|f| (f, r.spec.stiction)))
+            .filter_map(|r| {
+                r.features.map(|mut f| {
+                    if masked {
+                        QUALITY_FEATURES.iter().for_each(|&i| f.0[i] = 0.0);
+                    }
+                    (f, r.spec.stiction)
+                })
+            })
             .unzip();
         Logistic::fit(&x, &y, l2)
     };
@@ -539,6 +737,8 @@ pub fn fit(rows: &[&Row], l2: f64, p_no: f64, p_yes: f64) -> Model {
 pub struct CvResult {
     /// L2 penalty.
     pub l2: f64,
+    /// Without the [`QUALITY_FEATURES`].
+    pub masked: bool,
     /// Balanced accuracy per fold.
     pub folds: Vec<f64>,
     /// Mean over folds.
@@ -552,16 +752,18 @@ pub const P_NO_STICTION: f64 = 0.3;
 /// Decision band, fixed a priori.
 pub const P_STICTION: f64 = 0.7;
 
-/// 5-fold cross-validation on the training rows (by index) for each of [`PENALTIES`].
+/// 5-fold cross-validation on the training rows (by index) for each of [`PENALTIES`], with and
+/// without the [`QUALITY_FEATURES`].
 pub fn cross_validate(train: &[&Row]) -> Vec<CvResult> {
-    PENALTIES
+    [false, true]
         .iter()
-        .map(|&l2| {
+        .flat_map(|&masked| PENALTIES.iter().map(move |&l2| (masked, l2)))
+        .map(|(masked, l2)| {
             let folds: Vec<f64> = (0..5u64)
                 .map(|k| {
                     let (fit_rows, test_rows): (Vec<&Row>, Vec<&Row>) =
                         train.iter().partition(|r| (r.spec.index / 5) % 5 != k);
-                    let m = fit(&fit_rows, l2, P_NO_STICTION, P_STICTION);
+                    let m = fit(&fit_rows, l2, P_NO_STICTION, P_STICTION, masked);
                     let mut c = Confusion::default();
                     for r in test_rows {
                         c.add(r.spec.stiction, verdict_of(&m, r));
@@ -570,7 +772,12 @@ pub fn cross_validate(train: &[&Row]) -> Vec<CvResult> {
                 })
                 .collect();
             let mean = folds.iter().sum::<f64>() / folds.len() as f64;
-            CvResult { l2, folds, mean }
+            CvResult {
+                l2,
+                masked,
+                folds,
+                mean,
+            }
         })
         .collect()
 }
@@ -608,6 +815,8 @@ pub struct CorpusReport {
     pub cross_validation: Vec<CvResult>,
     /// The penalty chosen (only when training).
     pub chosen_l2: Option<f64>,
+    /// Whether the shipped model leaves out the [`QUALITY_FEATURES`] (only when training).
+    pub chosen_masked: Option<bool>,
     /// Confusions of the model scored: whole corpus slice, held-out part, and breakdowns.
     pub slices: Vec<Slice>,
 }
@@ -653,6 +862,8 @@ pub fn breakdown(m: &Model, rows: &[&Row]) -> Vec<Slice> {
         Shape::None,
         Shape::Sine,
         Shape::Square,
+        Shape::Sawtooth,
+        Shape::Upstream,
         Shape::Random,
         Shape::Drift,
     ] {
@@ -662,6 +873,31 @@ pub fn breakdown(m: &Model, rows: &[&Row]) -> Vec<Slice> {
             rows.iter().copied().filter(|r| r.spec.disturbance == d),
         ));
     }
+    for e in [Entry::Pv, Entry::PvLag, Entry::Load] {
+        out.push(slice(
+            &format!("disturbance entry {e:?}").to_lowercase(),
+            m,
+            rows.iter()
+                .copied()
+                .filter(|r| r.spec.disturbance != Shape::None && r.spec.dist_entry == e),
+        ));
+    }
+    out.push(slice(
+        "linear valve, periodic disturbance",
+        m,
+        rows.iter().copied().filter(|r| {
+            r.spec.valve == ModelKind::Linear
+                && matches!(
+                    r.spec.disturbance,
+                    Shape::Sine | Shape::Square | Shape::Sawtooth | Shape::Upstream
+                )
+        }),
+    ));
+    out.push(slice(
+        "near-unstable (Kc = 0.55-0.85 Ku)",
+        m,
+        rows.iter().copied().filter(|r| r.spec.near_unstable),
+    ));
     out.push(slice(
         "noise >= 0.5 x cycle",
         m,
@@ -706,18 +942,25 @@ pub fn train_or_score(
         not_oscillating: why,
         cross_validation: Vec::new(),
         chosen_l2: None,
+        chosen_masked: None,
         slices: Vec::new(),
     };
     let model = if train {
         let train_rows: Vec<&Row> = rows.iter().filter(|r| !held_out(r)).collect();
         let cv = cross_validate(&train_rows);
-        let best = cv
-            .iter()
-            .max_by(|a, b| a.mean.total_cmp(&b.mean))
-            .map_or(PENALTIES[1], |c| c.l2);
+        let best_of = |masked: bool| {
+            cv.iter()
+                .filter(|c| c.masked == masked)
+                .max_by(|a, b| a.mean.total_cmp(&b.mean))
+                .map_or((PENALTIES[1], 0.0), |c| (c.l2, c.mean))
+        };
+        let (full, masked) = (best_of(false), best_of(true));
+        let use_masked = masked.1 >= full.1 - QUALITY_TOLERANCE;
+        let best = if use_masked { masked.0 } else { full.0 };
         report.cross_validation = cv;
         report.chosen_l2 = Some(best);
-        let m = fit(&train_rows, best, P_NO_STICTION, P_STICTION);
+        report.chosen_masked = Some(use_masked);
+        let m = fit(&train_rows, best, P_NO_STICTION, P_STICTION, use_masked);
         let test: Vec<&Row> = rows.iter().filter(|r| held_out(r)).collect();
         let mut s = breakdown(&m, &test);
         for x in &mut s {
@@ -749,8 +992,13 @@ pub fn format_report(r: &CorpusReport) -> String {
     for c in &r.cross_validation {
         let _ = writeln!(
             s,
-            "  5-fold CV l2 = {:<7} balanced accuracy {:.3} (folds {:?})",
+            "  5-fold CV l2 = {:<7}{} balanced accuracy {:.3} (folds {:?})",
             c.l2,
+            if c.masked {
+                " without quality features"
+            } else {
+                ""
+            },
             c.mean,
             c.folds
                 .iter()
@@ -759,7 +1007,15 @@ pub fn format_report(r: &CorpusReport) -> String {
         );
     }
     if let Some(l2) = r.chosen_l2 {
-        let _ = writeln!(s, "  chosen l2 = {l2}");
+        let _ = writeln!(
+            s,
+            "  chosen l2 = {l2}{}",
+            if r.chosen_masked == Some(true) {
+                ", without the quality features"
+            } else {
+                ""
+            }
+        );
     }
     let _ = writeln!(
         s,

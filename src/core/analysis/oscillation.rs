@@ -469,8 +469,8 @@ pub const MIN_RECORD_PERIODS: f64 = 4.0;
 pub const MIN_BAND_ACF: f64 = 0.3;
 /// The pass band must hold at least this multiple of the share white noise would have in it.
 pub const MIN_BAND_EXCESS: f64 = 4.0;
-/// ... and at least this share of the control error's power (ours; below it the cycle is buried
-/// in noise or drift).
+/// ... and at least this share of the control error's power at the searched periods (slow
+/// drift beyond N/[`MIN_RECORD_PERIODS`] excluded; ours; below it the cycle is buried in noise).
 pub const MIN_BAND_FRACTION: f64 = 0.15;
 
 /// Why [`detect`] judged a record not oscillating.
@@ -501,7 +501,7 @@ impl NotOscillating {
 /// Result of the band-pass oscillation detection [`detect`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Detection {
-    /// The dominant spectral peak and the power shares around it.
+    /// The spectral peak and the power shares around it.
     pub peak: Option<SpectralPeak>,
     /// Regularity test (Thornhill et al. 2003) on the band-filtered ACF (period in samples).
     pub regularity: Option<Regularity>,
@@ -512,16 +512,29 @@ pub struct Detection {
     /// Samples a record needs to hold [`MIN_RECORD_PERIODS`] periods of the dominant (or, if
     /// too slow, the slow) peak.
     pub samples_needed: Option<usize>,
+    /// Which spectral peak the result is about, by decreasing smoothed power (0: the dominant
+    /// one; see [`detect`]).
+    pub peak_rank: usize,
 }
+
+/// Spectral peaks [`detect`] tests, largest first (Thornhill, Huang & Zhang 2003 test each
+/// distinct peak of the spectrum as a candidate oscillation; 3 is ours, fixed a priori).
+pub const MAX_PEAKS: usize = 3;
 
 /// Oscillation detection for noisy, irregular, asymmetric and slow records, after Thornhill,
 /// Huang & Zhang (2003): the ACF of the detrended control error `x` is band-pass filtered
-/// around its dominant spectral peak (periods [`MIN_DETECT_PERIOD`] … N/[`MIN_RECORD_PERIODS`])
-/// and the regularity test (r > 1) run on the filtered ACF. The filtering removes the noise and
-/// the harmonics that make the zero crossings of a raw ACF irregular. The loop oscillates if
-/// r > 1, the filtered ACF at one period is at least [`MIN_BAND_ACF`] and the band holds at least
+/// around a spectral peak (periods [`MIN_DETECT_PERIOD`] … N/[`MIN_RECORD_PERIODS`]) and the
+/// regularity test (r > 1) run on the filtered ACF. The filtering removes the noise and the
+/// harmonics that make the zero crossings of a raw ACF irregular. A peak passes if r > 1, the
+/// filtered ACF at one period is at least [`MIN_BAND_ACF`] and the band holds at least
 /// [`MIN_BAND_FRACTION`] of the power and [`MIN_BAND_EXCESS`] times white noise's share.
-/// `acf` must hold `x.len()` values. No allocation.
+///
+/// Multiple oscillations: up to [`MAX_PEAKS`] distinct peaks of the smoothed periodogram are
+/// tested, in decreasing order of their smoothed power, each with its own band-pass ACF; the
+/// first that passes (the largest-power passing peak, a rule fixed a priori) is the loop's
+/// oscillation and `peak_rank` says which it was (0: the dominant peak). If none passes, the
+/// result (and `why_not`) is the dominant peak's. On return `acf` holds the band-filtered ACF of
+/// the reported peak. `acf` must hold `x.len()` values. No allocation.
 pub fn detect(x: &[f64], acf: &mut [f64], corr: &mut Correlator) -> Detection {
     let n = x.len().min(corr.capacity());
     let mut d = Detection {
@@ -530,31 +543,46 @@ pub fn detect(x: &[f64], acf: &mut [f64], corr: &mut Correlator) -> Detection {
         oscillating: false,
         why_not: Some(NotOscillating::TooFewPeriods),
         samples_needed: None,
+        peak_rank: 0,
     };
     if n < 16 {
         return d;
     }
     let lags = ((n as f64 * ACF_MAX_LAG_FRACTION) as usize).max(2);
     let max_period = n as f64 / MIN_RECORD_PERIODS;
-    let Some(peak) = corr.band_acf(
-        &x[..n],
-        MIN_DETECT_PERIOD,
-        max_period,
-        BAND,
-        &mut acf[..lags],
-    ) else {
+    let mut bins = [0usize; MAX_PEAKS];
+    let Some(spec) = corr.spectrum(&x[..n], MIN_DETECT_PERIOD, max_period, BAND, &mut bins) else {
+        acf[..lags].iter_mut().for_each(|v| *v = 0.0);
         return d;
     };
-    d.peak = Some(peak);
-    d.samples_needed = Some((MIN_RECORD_PERIODS * peak.period).ceil() as usize);
-    let reg = regularity(&acf[..lags], n);
-    d.regularity = reg;
-    let excess_ok = peak.band_fraction >= MIN_BAND_FRACTION
-        && peak.band_fraction >= MIN_BAND_EXCESS * peak.white_fraction;
+    for (rank, &k0) in bins[..spec.peaks].iter().enumerate() {
+        let Some(peak) = corr.band_at(&spec, k0, BAND, &mut acf[..lags]) else {
+            continue;
+        };
+        let c = judge(peak, regularity(&acf[..lags], n), n, rank);
+        if c.oscillating {
+            return c;
+        }
+        if rank == 0 {
+            d = c;
+        }
+    }
+    if spec.peaks > 1 {
+        // Leave the dominant peak's filtered ACF in `acf`, as reported.
+        let _ = corr.band_at(&spec, bins[0], BAND, &mut acf[..lags]);
+    }
+    d
+}
+
+/// The verdict on one spectral peak and its band-filtered ACF's regularity.
+fn judge(peak: SpectralPeak, reg: Option<Regularity>, n: usize, rank: usize) -> Detection {
+    let excess_ok = peak.range_fraction >= MIN_BAND_FRACTION
+        && peak.range_fraction >= MIN_BAND_EXCESS * peak.white_fraction;
     let regular =
         reg.is_some_and(|r| r.r > REGULARITY_THRESHOLD && r.acf_at_period >= MIN_BAND_ACF);
-    d.oscillating = excess_ok && regular;
-    d.why_not = if d.oscillating {
+    let oscillating = excess_ok && regular;
+    let mut samples_needed = Some((MIN_RECORD_PERIODS * peak.period).ceil() as usize);
+    let why_not = if oscillating {
         None
     } else if reg.is_none() || peak.slow_fraction > peak.band_fraction {
         // The peak may sit at the longest period searched: the record needs more than it holds.
@@ -563,14 +591,21 @@ pub fn detect(x: &[f64], acf: &mut [f64], corr: &mut Correlator) -> Detection {
             .filter(|_| peak.slow_fraction > 0.1 * peak.band_fraction)
             .unwrap_or(0.0);
         let need = (MIN_RECORD_PERIODS * peak.period.max(slow)).ceil() as usize;
-        d.samples_needed = Some(need.max(n + 1));
+        samples_needed = Some(need.max(n + 1));
         Some(NotOscillating::TooFewPeriods)
     } else if !excess_ok {
         Some(NotOscillating::BuriedInNoise)
     } else {
         Some(NotOscillating::Irregular)
     };
-    d
+    Detection {
+        peak: Some(peak),
+        regularity: reg,
+        oscillating,
+        why_not,
+        samples_needed,
+        peak_rank: rank,
+    }
 }
 
 #[cfg(test)]
@@ -634,6 +669,62 @@ mod tests {
         assert!((c.period.value - p).abs() < 1.0, "{:?}", c.period);
         assert!((c.amplitude.value - 2.0).abs() < 0.15, "{:?}", c.amplitude);
         assert!(c.period.n >= 18);
+    }
+
+    fn detect_on(x: &[f64]) -> Detection {
+        let mut e = vec![0.0; x.len()];
+        detrend_into(x, &mut e);
+        let mut acf = vec![0.0; x.len()];
+        let mut corr = Correlator::new(x.len());
+        detect(&e, &mut acf, &mut corr)
+    }
+
+    #[test]
+    fn secondary_peak_is_found_under_a_slow_wander() {
+        // A level shift (a step at 40 % of the record: aperiodic power at the longest periods
+        // searched, the dominant peak) and a regular 40-sample cycle with less power, plus noise.
+        let mut seed = 11;
+        let x: Vec<f64> = (0..3000)
+            .map(|k| {
+                let step = if k > 1200 { 8.0 } else { 0.0 };
+                step + 0.8 * (2.0 * PI * k as f64 / 40.0).sin() + 0.3 * lcg(&mut seed)
+            })
+            .collect();
+        let d = detect_on(&x);
+        assert!(d.oscillating, "{d:?}");
+        assert!(d.peak_rank > 0, "{d:?}");
+        let p = d.regularity.unwrap().period;
+        assert!((p - 40.0).abs() < 2.0, "{p}");
+    }
+
+    #[test]
+    fn dominant_cycle_is_rank_zero() {
+        let x: Vec<f64> = (0..2000)
+            .map(|k| (2.0 * PI * k as f64 / 70.0).sin() + 0.2 * (2.0 * PI * k as f64 / 23.0).sin())
+            .collect();
+        let d = detect_on(&x);
+        assert!(d.oscillating && d.peak_rank == 0, "{d:?}");
+        assert!((d.regularity.unwrap().period - 70.0).abs() < 1.0, "{d:?}");
+    }
+
+    #[test]
+    fn white_noise_is_not_oscillating_with_several_peaks_tested() {
+        // Testing three peaks must not turn white noise's chance peaks into oscillations; when
+        // nothing passes, the report is about the dominant peak. (First-order filtered noise is
+        // another matter: docs/diagnosis.md gives the measured false-positive rates.)
+        let mut seed = 5;
+        let mut osc = 0;
+        for _ in 0..30 {
+            let x: Vec<f64> = (0..2000).map(|_| lcg(&mut seed)).collect();
+            let d = detect_on(&x);
+            if d.oscillating {
+                osc += 1;
+            } else {
+                assert_eq!(d.peak_rank, 0, "{d:?}");
+                assert!(d.why_not.is_some());
+            }
+        }
+        assert!(osc <= 1, "{osc} of 30 noise series called oscillating");
     }
 
     #[test]

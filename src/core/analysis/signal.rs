@@ -205,6 +205,9 @@ pub struct SpectralPeak {
     pub band_fraction: f64,
     /// Share white noise would have inside the same band.
     pub white_fraction: f64,
+    /// Share of the power at the searched periods (slow part and DC excluded) inside the pass
+    /// band.
+    pub range_fraction: f64,
     /// Share of the power at periods longer than the searched range (DC excluded).
     pub slow_fraction: f64,
     /// Period of the largest bin beyond the searched range, samples.
@@ -231,6 +234,8 @@ pub struct Correlator {
     b: Vec<Complex>,
     /// Power spectrum, `len/2 + 1` bins.
     power: Vec<f64>,
+    /// Smoothed power spectrum (peak search), `len/2 + 1` bins.
+    smooth: Vec<f64>,
 }
 
 impl Correlator {
@@ -252,6 +257,7 @@ impl Correlator {
             a: vec![Complex::default(); n / 2 + 1],
             b: vec![Complex::default(); n / 2 + 1],
             power: vec![0.0; n / 2 + 1],
+            smooth: vec![0.0; n / 2 + 1],
         }
     }
 
@@ -343,9 +349,31 @@ impl Correlator {
         band: f64,
         out: &mut [f64],
     ) -> Option<SpectralPeak> {
+        let mut bins = [0usize; 1];
+        let spec = self.spectrum(x, min_period, max_period, band, &mut bins)?;
+        self.band_at(&spec, bins[0], band, out)
+    }
+
+    /// The periodogram of zero-mean `x` (zero-padded to the FFT length M, kept for
+    /// [`Correlator::band_at`]) and its largest distinct peaks at periods `min_period` …
+    /// `max_period` samples, written to `peaks` (FFT bins) in decreasing order of the smoothed
+    /// power (±M/N bins). The first is the global maximum of the smoothed periodogram in the
+    /// range; each further one is the largest local maximum outside the pass bands
+    /// `[k/band, k·band]` of those already taken and not a harmonic ([`is_harmonic`]) of one of
+    /// them or of the largest bin at longer periods than searched, if that slow part holds more
+    /// than 10 % of the power (Thornhill, Huang & Zhang 2003 treat each such peak as a candidate
+    /// oscillation). `None` if `x` is identically zero or the range is empty; otherwise the
+    /// spectrum's summary and, in `Spectrum::peaks`, how many bins were written. No allocation.
+    pub fn spectrum(
+        &mut self,
+        x: &[f64],
+        min_period: f64,
+        max_period: f64,
+        band: f64,
+        peaks: &mut [usize],
+    ) -> Option<Spectrum> {
         let n = x.len().min(self.capacity);
-        out.iter_mut().for_each(|o| *o = 0.0);
-        if n < 4 {
+        if n < 4 || peaks.is_empty() {
             return None;
         }
         let fft = self.ffts.last_mut().expect("at least one plan");
@@ -369,15 +397,10 @@ impl Correlator {
         if k_lo > k_hi {
             return None;
         }
-        let (mut best, mut k0) = (f64::NEG_INFINITY, k_lo);
         for k in k_lo..=k_hi {
             let lo = k.saturating_sub(w).max(1);
             let hi = (k + w).min(half);
-            let s: f64 = self.power[lo..=hi].iter().sum::<f64>() / (hi - lo + 1) as f64;
-            if s > best {
-                best = s;
-                k0 = k;
-            }
+            self.smooth[k] = self.power[lo..=hi].iter().sum::<f64>() / (hi - lo + 1) as f64;
         }
         let (mut slow, mut slow_best, mut k_slow) = (0.0, 0.0, 0usize);
         for k in 1..k_lo.min(half + 1) {
@@ -388,6 +411,71 @@ impl Correlator {
                 k_slow = k;
             }
         }
+        // The slow part's largest bin counts for harmonics only if it holds > 10 % of the power.
+        let k_harm = if slow > 0.1 * total { k_slow } else { 0 };
+        let mut count = 0;
+        while count < peaks.len() {
+            let (mut best, mut k0) = (f64::NEG_INFINITY, None);
+            for k in k_lo..=k_hi {
+                let s = self.smooth[k];
+                if s <= best {
+                    continue;
+                }
+                let kk = k as f64;
+                if peaks[..count]
+                    .iter()
+                    .any(|&q| kk >= q as f64 / band && kk <= q as f64 * band)
+                {
+                    continue;
+                }
+                // Further peaks must be local maxima (not the flank of a peak already taken)
+                // and not a harmonic of one (nor of the slow part's largest bin).
+                let local = (k == k_lo || s >= self.smooth[k - 1])
+                    && (k == k_hi || s >= self.smooth[k + 1]);
+                if count > 0
+                    && (!local
+                        || peaks[..count].iter().any(|&q| is_harmonic(kk, q as f64))
+                        || (k_harm > 0 && is_harmonic(kk, k_harm as f64)))
+                {
+                    continue;
+                }
+                best = s;
+                k0 = Some(k);
+            }
+            // A further peak must carry power; the first is the maximum whatever it is.
+            match k0 {
+                Some(k) if count == 0 || best > 0.0 => peaks[count] = k,
+                _ => break,
+            }
+            count += 1;
+        }
+        if count == 0 {
+            return None;
+        }
+        Some(Spectrum {
+            total,
+            dc: self.power[0],
+            slow,
+            k_slow,
+            peaks: count,
+        })
+    }
+
+    /// Band-pass filtered ACF around bin `k0` of the periodogram of the last
+    /// [`Correlator::spectrum`] call: every bin outside `[k0/band, k0·band]` is zeroed and the
+    /// inverse transform normalised to `out[0] = 1`. `None` (and `out` zero) if the band holds no
+    /// power. No allocation.
+    pub fn band_at(
+        &mut self,
+        spec: &Spectrum,
+        k0: usize,
+        band: f64,
+        out: &mut [f64],
+    ) -> Option<SpectralPeak> {
+        out.iter_mut().for_each(|o| *o = 0.0);
+        let fft = self.ffts.last_mut().expect("at least one plan");
+        let m = self.x.len();
+        let half = m / 2;
         let f_lo = k0 as f64 / band;
         let f_hi = k0 as f64 * band;
         // Keep the band's bins (their mirror images k' = M − k alike: a Hermitian spectrum).
@@ -410,17 +498,48 @@ impl Correlator {
         if r0 <= 0.0 || !r0.is_finite() {
             return None;
         }
+        let n = out.len().min(self.capacity);
         for (k, o) in out.iter_mut().enumerate().take(n) {
             *o = self.x[k] / r0;
         }
         Some(SpectralPeak {
             period: m as f64 / k0 as f64,
-            band_fraction: (in_band / total).min(1.0),
+            band_fraction: (in_band / spec.total).min(1.0),
+            range_fraction: (in_band / (spec.total - spec.slow - spec.dc).max(in_band)).min(1.0),
             white_fraction: ((f_hi.min(half as f64) - f_lo) / half as f64).clamp(0.0, 1.0),
-            slow_fraction: (slow / total).min(1.0),
-            slow_period: (k_slow > 0).then(|| m as f64 / k_slow as f64),
+            slow_fraction: (spec.slow / spec.total).min(1.0),
+            slow_period: (spec.k_slow > 0).then(|| m as f64 / spec.k_slow as f64),
         })
     }
+}
+
+/// Summary of the periodogram computed by [`Correlator::spectrum`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Spectrum {
+    /// Total power (DC included).
+    pub total: f64,
+    /// Power at DC.
+    pub dc: f64,
+    /// Power at periods longer than the searched range (DC excluded).
+    pub slow: f64,
+    /// Largest bin beyond the searched range (0: none).
+    pub k_slow: usize,
+    /// Peaks written.
+    pub peaks: usize,
+}
+
+/// Relative tolerance of [`is_harmonic`] (ours, fixed a priori).
+pub const HARMONIC_TOLERANCE: f64 = 0.15;
+
+/// Is frequency bin `k` within ±[`HARMONIC_TOLERANCE`] of the 2nd to 5th harmonic of bin `q`? A
+/// stick–slip cycle's harmonics are peaks of their own; Thornhill, Huang & Zhang (2003) group
+/// harmonically related peaks into one oscillation rather than count them as others.
+pub fn is_harmonic(k: f64, q: f64) -> bool {
+    q > 0.0
+        && (2..=5).any(|m| {
+            let h = m as f64 * q;
+            (k - h).abs() <= HARMONIC_TOLERANCE * h
+        })
 }
 
 /// `x` into the FFT buffer `buf`, zero-padded.
