@@ -67,15 +67,7 @@ pub enum AutoState {
 impl AutoState {
     /// Name as in status and logs.
     pub fn name(self) -> &'static str {
-        match self {
-            AutoState::Observing => "observing",
-            AutoState::Compensating => "compensating",
-            AutoState::Evaluating => "evaluating",
-            AutoState::Kept => "kept",
-            AutoState::Backoff => "backoff",
-            AutoState::Rejected => "rejected",
-            AutoState::Manual => "manual",
-        }
+        crate::names::serde_name(&self)
     }
 
     /// Whether compensation is on in this state.
@@ -133,26 +125,7 @@ pub enum AutoReason {
 impl AutoReason {
     /// Name as in status and logs.
     pub fn name(self) -> &'static str {
-        match self {
-            AutoReason::FillingWindow => "filling_window",
-            AutoReason::NoOscillation => "no_oscillation",
-            AutoReason::NotStiction => "not_stiction",
-            AutoReason::Inconclusive => "inconclusive",
-            AutoReason::UnusableData => "unusable_data",
-            AutoReason::NoEstimate => "no_estimate",
-            AutoReason::Confirming => "confirming",
-            AutoReason::PeriodChanged => "period_changed",
-            AutoReason::WindowTooShort => "window_too_short",
-            AutoReason::PeriodTooLong => "period_too_long",
-            AutoReason::Settling => "settling",
-            AutoReason::Measuring => "measuring",
-            AutoReason::Reduced => "reduced",
-            AutoReason::TooLittleReduction => "too_little_reduction",
-            AutoReason::TravelBudgetExceeded => "travel_budget_exceeded",
-            AutoReason::NoReductionAndTravelExceeded => "no_reduction_and_travel_exceeded",
-            AutoReason::InputInterrupted => "input_interrupted",
-            AutoReason::OperatorOverride => "operator_override",
-        }
+        crate::names::serde_name(&self)
     }
 }
 
@@ -172,11 +145,7 @@ pub enum NoOscillation {
 impl NoOscillation {
     /// Name as in status and logs.
     pub fn name(self) -> &'static str {
-        match self {
-            NoOscillation::TooFewPeriods => "too_few_periods",
-            NoOscillation::Irregular => "irregular",
-            NoOscillation::BuriedInNoise => "buried_in_noise",
-        }
+        crate::names::serde_name(&self)
     }
 
     /// Why, from the regularity `r` of the gate (`None`: the test found no period).

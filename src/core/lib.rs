@@ -14,6 +14,7 @@ pub mod config;
 pub mod controller;
 pub mod diagnosis;
 pub mod loop_core;
+mod names;
 pub mod paper;
 pub mod process;
 pub mod sim;

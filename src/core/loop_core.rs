@@ -56,14 +56,7 @@ impl Quality {
 
     /// Name as shown in status and logs.
     pub fn name(self) -> &'static str {
-        match self {
-            Quality::Good => "good",
-            Quality::StaleInput => "stale_input",
-            Quality::BadInput => "bad_input",
-            Quality::Bypass => "bypass",
-            Quality::BadOutput => "bad_output",
-            Quality::MultiplePublishers => "multiple_publishers",
-        }
+        crate::names::serde_name(&self)
     }
 }
 

@@ -490,11 +490,7 @@ pub enum NotOscillating {
 impl NotOscillating {
     /// Name as in reports.
     pub fn name(self) -> &'static str {
-        match self {
-            NotOscillating::TooFewPeriods => "too_few_periods",
-            NotOscillating::Irregular => "irregular",
-            NotOscillating::BuriedInNoise => "buried_in_noise",
-        }
+        crate::names::serde_name(&self)
     }
 }
 

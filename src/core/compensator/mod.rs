@@ -113,6 +113,8 @@ impl From<MethodDe> for Method {
 impl Method {
     /// Short name of the method, as in configuration.
     pub fn name(&self) -> &'static str {
+        // A table: internally tagged (`tag = "method"`), serde writes the name as a field, which
+        // `serde_variant` cannot read; names.rs checks it against the serialised tag.
         match self {
             Method::None => "none",
             Method::Knocker { .. } => "knocker",

@@ -23,10 +23,7 @@ pub enum AutoApply {
 impl AutoApply {
     /// Name as in configuration.
     pub fn name(self) -> &'static str {
-        match self {
-            AutoApply::Knocker => "knocker",
-            AutoApply::Sinusoid => "sinusoid",
-        }
+        crate::names::serde_name(&self)
     }
 }
 

@@ -95,6 +95,7 @@ pub enum Gaussianity {
 impl Gaussianity {
     /// Short name for tables.
     pub fn name(self) -> &'static str {
+        // Display name ("non-Gaussian"), not the serde name ("non_gaussian") the JSON reports use.
         match self {
             Gaussianity::Linear => "linear",
             Gaussianity::NonGaussian => "non-Gaussian",

@@ -124,11 +124,7 @@ pub enum LoopType {
 impl LoopType {
     /// Name as on the command line and in reports.
     pub fn name(self) -> &'static str {
-        match self {
-            LoopType::SelfRegulating => "self-regulating",
-            LoopType::Integrating => "integrating",
-            LoopType::Unknown => "unknown",
-        }
+        crate::names::serde_name(&self)
     }
 }
 
@@ -147,6 +143,7 @@ pub enum Vote {
 impl Vote {
     /// Short name for tables.
     pub fn name(self) -> &'static str {
+        // Table marks ("no", "?"), not the serde names ("no_stiction", "undetermined").
         match self {
             Vote::Stiction => "stiction",
             Vote::NoStiction => "no",
@@ -170,6 +167,7 @@ pub enum Verdict {
 impl Verdict {
     /// Name as in reports.
     pub fn name(self) -> &'static str {
+        // Report words ("no stiction"), not the serde name ("no_stiction") of the JSON output.
         match self {
             Verdict::Stiction => "stiction",
             Verdict::NoStiction => "no stiction",
@@ -253,12 +251,7 @@ pub const SHIPPED_DESIGN: Design = Design::Learned;
 impl Design {
     /// Name as on the command line.
     pub fn name(self) -> &'static str {
-        match self {
-            Design::CouplingScore => "coupling-score",
-            Design::NgiScore => "ngi-score",
-            Design::Choudhury => "choudhury",
-            Design::Learned => "learned",
-        }
+        crate::names::serde_name(&self)
     }
 
     /// Parses [`Design::name`].

@@ -53,12 +53,7 @@ pub enum ModelKind {
 impl ModelKind {
     /// The name used in configuration and on the command line.
     pub fn name(self) -> &'static str {
-        match self {
-            ModelKind::Choudhury => "choudhury",
-            ModelKind::Kano => "kano",
-            ModelKind::He => "he",
-            ModelKind::Linear => "linear",
-        }
+        crate::names::serde_name(&self)
     }
 }
 
