@@ -30,7 +30,9 @@ use std::os::fd::AsRawFd;
 use std::os::unix::net::UnixStream;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::SyncSender;
 use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use thiserror::Error;
 use tracing::{error, info, warn};
@@ -148,10 +150,8 @@ const START_TIMEOUT: Duration = Duration::from_secs(30);
 /// How long a stop during start-up waits for the tick thread to see it.
 const STOP_JOIN_WAIT: Duration = Duration::from_secs(2);
 
-/// How the tick thread's start-up ended.
+/// How the tick thread's start-up ended without a first tick.
 enum StartUp {
-    /// First tick done; real-time outcomes.
-    Ready(Vec<String>),
     /// Its ports could not be opened.
     Failed(String),
     /// SIGTERM/SIGINT came first.
@@ -162,30 +162,31 @@ enum StartUp {
     Ended,
 }
 
-/// Waits for the tick thread's first tick, a stop signal, or [`START_TIMEOUT`].
+/// Waits for the tick thread's first tick (its real-time outcomes), a stop signal, or
+/// [`START_TIMEOUT`].
 fn wait_ready(
     ready: &std::sync::mpsc::Receiver<Result<Vec<String>, String>>,
     term: &AtomicBool,
-) -> StartUp {
+) -> Result<Vec<String>, StartUp> {
     use std::sync::mpsc::RecvTimeoutError;
     let until = Instant::now() + START_TIMEOUT;
     loop {
         if term.load(Ordering::Relaxed) {
-            return StartUp::Stopped;
+            return Err(StartUp::Stopped);
         }
         let left = until.saturating_duration_since(Instant::now());
         if left.is_zero() {
-            return StartUp::TimedOut;
+            return Err(StartUp::TimedOut);
         }
         match ready.recv_timeout(left.min(Duration::from_millis(20))) {
-            Ok(Ok(o)) => return StartUp::Ready(o),
-            Ok(Err(e)) => return StartUp::Failed(e),
+            Ok(Ok(o)) => return Ok(o),
+            Ok(Err(e)) => return Err(StartUp::Failed(e)),
             Err(RecvTimeoutError::Timeout) => {}
             // The sender is gone: the tick thread saw the stop before its first tick, or died.
             Err(RecvTimeoutError::Disconnected) if term.load(Ordering::Relaxed) => {
-                return StartUp::Stopped
+                return Err(StartUp::Stopped)
             }
-            Err(RecvTimeoutError::Disconnected) => return StartUp::Ended,
+            Err(RecvTimeoutError::Disconnected) => return Err(StartUp::Ended),
         }
     }
 }
@@ -199,82 +200,79 @@ pub(crate) fn channel_of(cfg: &DaemonConfig) -> Result<Channel, crate::ipc::IpcE
     )
 }
 
-/// Runs the daemon with the configuration at `path` until SIGTERM/SIGINT.
-pub fn run(path: &Path) -> Result<(), DaemonError> {
-    let cfg: DaemonConfig = config::load(path)?;
-    crate::logging::init(&cfg.log.level, None);
-    let channel = channel_of(&cfg)?;
-    // One daemon per namespace: held until the process ends (the kernel drops it even on SIGKILL).
-    let _instance = channel.lock_instance()?;
-    let term = Arc::new(AtomicBool::new(false));
-    let hup = Arc::new(AtomicBool::new(false));
-    for sig in [SIGTERM, SIGINT] {
-        signal_hook::flag::register(sig, Arc::clone(&term))
-            .map_err(|e| DaemonError::Startup(format!("signal {sig}: {e}")))?;
-    }
-    signal_hook::flag::register(SIGHUP, Arc::clone(&hup))
-        .map_err(|e| DaemonError::Startup(format!("SIGHUP: {e}")))?;
-    let wake = MainWake::new()
-        .and_then(|w| {
-            for sig in [SIGTERM, SIGINT, SIGHUP] {
-                w.on_signal(sig)?;
-            }
-            Ok(w)
-        })
-        .map_err(|e| DaemonError::Startup(format!("main thread wake-up pipe: {e}")))?;
-    let tick_ended = Arc::new(AtomicBool::new(false));
-    let tick_waker = wake
-        .waker(Arc::clone(&tick_ended))
-        .map_err(|e| DaemonError::Startup(format!("main thread wake-up pipe: {e}")))?;
+/// The main thread's signals: SIGTERM/SIGINT set `term`, SIGHUP sets `hup`, and all three (and
+/// the tick thread's end, which sets `tick_ended`) wake it from [`MainWake::wait`].
+struct Signals {
+    term: Arc<AtomicBool>,
+    hup: Arc<AtomicBool>,
+    tick_ended: Arc<AtomicBool>,
+    wake: MainWake,
+}
 
-    let shared = Arc::new(Mutex::new(status::Shared::default()));
-    let (inbox_tx, inbox_rx) = std::sync::mpsc::sync_channel(64);
-    let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel(1);
-    let stall = Arc::new(AtomicBool::new(false));
-    #[cfg(feature = "test-hooks")]
-    let stall_file: Option<std::path::PathBuf> =
-        std::env::var_os(STALL_FILE_ENV).map(std::path::PathBuf::from);
-
-    info!(
-        config = %path.display(),
-        loops = cfg.loops.len(),
-        tick_period_ms = cfg.daemon.tick_period_ms,
-        trigger = ?cfg.daemon.trigger,
-        namespace = %cfg.ipc.namespace,
-        "stictiond starting"
-    );
-    let tick_thread = {
-        let setup = tick::TickSetup {
-            cfg: cfg.clone(),
-            channel: channel.clone(),
-            shared: Arc::clone(&shared),
-            term: Arc::clone(&term),
-            inbox: inbox_rx,
-            ready: ready_tx,
-            stall: Arc::clone(&stall),
-        };
-        std::thread::Builder::new()
-            .name("tick".into())
-            .stack_size(THREAD_STACK_BYTES)
-            .spawn(move || {
-                let _wake_main_at_end = tick_waker;
-                tick::run(setup)
+impl Signals {
+    /// Registers the handlers; returns the handle the tick thread wakes the main thread with.
+    fn install() -> Result<(Signals, WakeOnDrop), DaemonError> {
+        let term = Arc::new(AtomicBool::new(false));
+        let hup = Arc::new(AtomicBool::new(false));
+        for sig in [SIGTERM, SIGINT] {
+            signal_hook::flag::register(sig, Arc::clone(&term))
+                .map_err(|e| DaemonError::Startup(format!("signal {sig}: {e}")))?;
+        }
+        signal_hook::flag::register(SIGHUP, Arc::clone(&hup))
+            .map_err(|e| DaemonError::Startup(format!("SIGHUP: {e}")))?;
+        let wake = MainWake::new()
+            .and_then(|w| {
+                for sig in [SIGTERM, SIGINT, SIGHUP] {
+                    w.on_signal(sig)?;
+                }
+                Ok(w)
             })
-            .map_err(|e| DaemonError::Startup(format!("spawn tick thread: {e}")))?
-    };
-    let rt_outcomes = match wait_ready(&ready_rx, &term) {
-        StartUp::Ready(o) => o,
+            .map_err(|e| DaemonError::Startup(format!("main thread wake-up pipe: {e}")))?;
+        let tick_ended = Arc::new(AtomicBool::new(false));
+        let tick_waker = wake
+            .waker(Arc::clone(&tick_ended))
+            .map_err(|e| DaemonError::Startup(format!("main thread wake-up pipe: {e}")))?;
+        let signals = Signals {
+            term,
+            hup,
+            tick_ended,
+            wake,
+        };
+        Ok((signals, tick_waker))
+    }
+}
+
+/// Starts the tick thread; it wakes the main thread through `waker` when it ends.
+fn spawn_tick(setup: tick::TickSetup, waker: WakeOnDrop) -> Result<JoinHandle<()>, DaemonError> {
+    std::thread::Builder::new()
+        .name("tick".into())
+        .stack_size(THREAD_STACK_BYTES)
+        .spawn(move || {
+            let _wake_main_at_end = waker;
+            tick::run(setup)
+        })
+        .map_err(|e| DaemonError::Startup(format!("spawn tick thread: {e}")))
+}
+
+/// Ends a start-up that did not reach the first tick: stops the tick thread and says why (a
+/// signal during start-up is a clean stop).
+fn abandon_start_up(
+    why: StartUp,
+    tick_thread: JoinHandle<()>,
+    term: &AtomicBool,
+    channel: &Channel,
+) -> Result<(), DaemonError> {
+    term.store(true, Ordering::Relaxed);
+    match why {
         StartUp::Failed(e) => {
-            term.store(true, Ordering::Relaxed);
             let _ = tick_thread.join();
-            return Err(DaemonError::Startup(format!(
+            Err(DaemonError::Startup(format!(
                 "tick thread failed to start: {e}"
-            )));
+            )))
         }
         StartUp::Stopped => {
             // SIGTERM/SIGINT during start-up: a clean stop. The tick thread ends before its first
             // tick (nothing was published) or, if it got that far, after its final bypass.
-            term.store(true, Ordering::Relaxed);
             let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Stopping]);
             let until = Instant::now() + STOP_JOIN_WAIT;
             while !tick_thread.is_finished() && Instant::now() < until {
@@ -284,142 +282,233 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
                 let _ = tick_thread.join();
             }
             info!("stopped by a signal during start-up");
-            return Ok(());
+            Ok(())
         }
-        StartUp::TimedOut => {
-            term.store(true, Ordering::Relaxed);
-            return Err(DaemonError::Startup(format!(
-                "tick thread did not run its first tick within {} s (opening its iceoryx2 ports hangs; {})",
-                START_TIMEOUT.as_secs(),
-                channel.diagnose()
-            )));
-        }
+        StartUp::TimedOut => Err(DaemonError::Startup(format!(
+            "tick thread did not run its first tick within {} s (opening its iceoryx2 ports hangs; {})",
+            START_TIMEOUT.as_secs(),
+            channel.diagnose()
+        ))),
         StartUp::Ended => {
-            term.store(true, Ordering::Relaxed);
             let _ = tick_thread.join();
-            return Err(DaemonError::TickThreadEnded);
+            Err(DaemonError::TickThreadEnded)
         }
-    };
-
-    // Housekeeping off the tick's CPU; the control thread started below inherits it. The log
-    // writer thread already runs: moved on its own.
-    if let Some(tid) = crate::logging::writer_tid() {
-        let _ = rt::avoid_cpu_for(tid, cfg.realtime.cpu);
     }
-    match rt::avoid_cpu(cfg.realtime.cpu) {
-        rt::RtOutcome::Applied => info!(
-            tick_cpu = cfg.realtime.cpu,
-            "main and control threads run on the other CPUs"
-        ),
+}
+
+/// Moves the main thread (and so the control thread started after it) and the log writer off
+/// the tick's CPU.
+fn housekeeping_off_tick_cpu(tick_cpu: Option<usize>) {
+    // The log writer thread already runs: moved on its own.
+    if let Some(tid) = crate::logging::writer_tid() {
+        let _ = rt::avoid_cpu_for(tid, tick_cpu);
+    }
+    match rt::avoid_cpu(tick_cpu) {
+        rt::RtOutcome::Applied => info!(tick_cpu, "main and control threads run on the other CPUs"),
         rt::RtOutcome::Refused(e) => {
             warn!(error = %e, "could not move the main and control threads off the tick's CPU")
         }
         rt::RtOutcome::Skipped => {}
     }
-    let info_static = control::StaticInfo {
+}
+
+/// Starts the control thread (`status` and `ctl` requests).
+fn spawn_control(
+    channel: &Channel,
+    shared: &Arc<Mutex<status::Shared>>,
+    inbox: &SyncSender<tick::TickMsg>,
+    term: &Arc<AtomicBool>,
+    info: &control::StaticInfo,
+    loops: usize,
+) -> Result<JoinHandle<()>, DaemonError> {
+    let (channel, shared, inbox, term, info) = (
+        channel.clone(),
+        Arc::clone(shared),
+        inbox.clone(),
+        Arc::clone(term),
+        info.clone(),
+    );
+    std::thread::Builder::new()
+        .name("control".into())
+        .stack_size(THREAD_STACK_BYTES)
+        .spawn(move || {
+            if let Err(e) = control::serve(&channel, shared, info, inbox, term, loops) {
+                error!(error = %e, "control service unavailable; status and ctl will not answer");
+            }
+        })
+        .map_err(|e| DaemonError::Startup(format!("spawn control thread: {e}")))
+}
+
+/// What the main thread's loop works with once the daemon is ready.
+struct MainLoop<'a> {
+    path: &'a Path,
+    cfg: &'a DaemonConfig,
+    signals: &'a Signals,
+    inbox: &'a SyncSender<tick::TickMsg>,
+    shared: &'a Mutex<status::Shared>,
+    info: &'a control::StaticInfo,
+    /// Test hook: the stall flag the tick thread reads, and the file that sets it.
+    #[cfg(feature = "test-hooks")]
+    stall: (&'a AtomicBool, Option<std::path::PathBuf>),
+}
+
+impl MainLoop<'_> {
+    /// Sleeps until a signal, the tick thread's end or the next statistics line, and handles
+    /// it, until SIGTERM/SIGINT. Returns whether the tick thread died.
+    fn run(&self) -> bool {
+        let summary_interval = Duration::try_from_secs_f64(self.cfg.daemon.summary_interval_s)
+            .ok()
+            .filter(|d| !d.is_zero());
+        let mut last_summary = Instant::now();
+        let mut failed_reloads = 0u64;
+        let (term, hup) = (&self.signals.term, &self.signals.hup);
+        while !term.load(Ordering::Relaxed) {
+            let mut timeout = summary_interval.map(|d| d.saturating_sub(last_summary.elapsed()));
+            // A SIGHUP that came before its wake-up byte was registered (start-up) set only the flag.
+            if hup.load(Ordering::Relaxed) {
+                timeout = Some(Duration::ZERO);
+            }
+            #[cfg(feature = "test-hooks")]
+            if self.stall.1.is_some() {
+                timeout = Some(timeout.map_or(STALL_POLL, |t| t.min(STALL_POLL)));
+            }
+            self.signals.wake.wait(timeout);
+            if term.load(Ordering::Relaxed) {
+                break;
+            }
+            if hup.swap(false, Ordering::Relaxed) {
+                self.reload(&mut failed_reloads);
+            }
+            #[cfg(feature = "test-hooks")]
+            if let (stall, Some(f)) = (self.stall.0, &self.stall.1) {
+                stall.store(f.exists(), Ordering::Relaxed);
+            }
+            if self.signals.tick_ended.load(Ordering::Acquire) && !term.load(Ordering::Relaxed) {
+                error!("tick thread ended unexpectedly; stopping with an error");
+                term.store(true, Ordering::Relaxed);
+                return true;
+            }
+            if summary_interval.is_some_and(|d| last_summary.elapsed() >= d) {
+                last_summary = Instant::now();
+                self.log_statistics();
+            }
+        }
+        false
+    }
+
+    /// SIGHUP: loads the configuration again and hands it to the tick thread if it is valid.
+    fn reload(&self, failed_reloads: &mut u64) {
+        let path = self.path;
+        let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Reloading]);
+        match config::load::<DaemonConfig>(path) {
+            Ok(new_cfg) => {
+                if new_cfg.ipc != self.cfg.ipc {
+                    warn!(
+                        "ipc settings changed in the new config; they take effect only on restart"
+                    );
+                }
+                info!(config = %path.display(), "SIGHUP: new configuration valid; applying at the next tick");
+                if self
+                    .inbox
+                    .send(tick::TickMsg::Reload(Box::new(new_cfg)))
+                    .is_err()
+                {
+                    error!("tick thread gone; cannot reload");
+                }
+            }
+            Err(e) => {
+                *failed_reloads += 1;
+                let failed_reloads = *failed_reloads;
+                error!(error = %e, failed_reloads, "SIGHUP: new configuration rejected; keeping the running one");
+                let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Ready]);
+            }
+        }
+    }
+
+    /// The periodic one-line statistics.
+    fn log_statistics(&self) {
+        let r = control::status_report(self.shared, self.info);
+        let stale = r
+            .loops
+            .iter()
+            .filter(|l| l.quality == Some(crate::loop_core::Quality::StaleInput))
+            .count();
+        info!(
+            ticks = r.tick.ticks,
+            overruns = r.tick.overruns,
+            latency_p99_us = r.latency.p99_ns as f64 / 1e3,
+            latency_max_us = r.latency.max_ns as f64 / 1e3,
+            exec_p99_us = r.exec.p99_ns as f64 / 1e3,
+            loops = r.loops.len(),
+            stale,
+            log_lines_dropped = r.log_lines_dropped,
+            "tick statistics"
+        );
+    }
+}
+
+/// Runs the daemon with the configuration at `path` until SIGTERM/SIGINT.
+pub fn run(path: &Path) -> Result<(), DaemonError> {
+    let cfg: DaemonConfig = config::load(path)?;
+    crate::logging::init(&cfg.log.level, None);
+    let channel = channel_of(&cfg)?;
+    // One daemon per namespace: held until the process ends (the kernel drops it even on SIGKILL).
+    let _instance = channel.lock_instance()?;
+    let (signals, tick_waker) = Signals::install()?;
+    let shared = Arc::new(Mutex::new(status::Shared::default()));
+    let (inbox_tx, inbox_rx) = std::sync::mpsc::sync_channel(64);
+    let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel(1);
+    let stall = Arc::new(AtomicBool::new(false));
+    info!(
+        config = %path.display(),
+        loops = cfg.loops.len(),
+        tick_period_ms = cfg.daemon.tick_period_ms,
+        trigger = ?cfg.daemon.trigger,
+        namespace = %cfg.ipc.namespace,
+        "stictiond starting"
+    );
+    let setup = tick::TickSetup {
+        cfg: cfg.clone(),
+        channel: channel.clone(),
+        shared: Arc::clone(&shared),
+        term: Arc::clone(&signals.term),
+        inbox: inbox_rx,
+        ready: ready_tx,
+        stall: Arc::clone(&stall),
+    };
+    let tick_thread = spawn_tick(setup, tick_waker)?;
+    let rt_outcomes = match wait_ready(&ready_rx, &signals.term) {
+        Ok(o) => o,
+        Err(why) => return abandon_start_up(why, tick_thread, &signals.term, &channel),
+    };
+
+    // Housekeeping off the tick's CPU; the control thread started below inherits it.
+    housekeeping_off_tick_cpu(cfg.realtime.cpu);
+    let info = control::StaticInfo {
         tick_period_ms: cfg.daemon.tick_period_ms,
         trigger: cfg.daemon.trigger,
         realtime: rt_outcomes,
         started: Instant::now(),
     };
-    let ctl_thread = {
-        let (channel, shared, inbox, term) = (
-            channel.clone(),
-            Arc::clone(&shared),
-            inbox_tx.clone(),
-            Arc::clone(&term),
-        );
-        let info = info_static.clone();
-        let loops = cfg.loops.len();
-        std::thread::Builder::new()
-            .name("control".into())
-            .stack_size(THREAD_STACK_BYTES)
-            .spawn(move || {
-                if let Err(e) = control::serve(&channel, shared, info, inbox, term, loops) {
-                    error!(error = %e, "control service unavailable; status and ctl will not answer");
-                }
-            })
-            .map_err(|e| DaemonError::Startup(format!("spawn control thread: {e}")))?
-    };
+    let loops = cfg.loops.len();
+    let ctl_thread = spawn_control(&channel, &shared, &inbox_tx, &signals.term, &info, loops)?;
     let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Ready]);
-    info!(
-        loops = cfg.loops.len(),
-        "ready: ports open, first tick done"
-    );
+    info!(loops, "ready: ports open, first tick done");
 
-    let summary_interval = Duration::try_from_secs_f64(cfg.daemon.summary_interval_s)
-        .ok()
-        .filter(|d| !d.is_zero());
-    let mut last_summary = Instant::now();
-    let mut failed_reloads = 0u64;
-    let mut tick_died = false;
-    while !term.load(Ordering::Relaxed) {
-        let mut timeout = summary_interval.map(|d| d.saturating_sub(last_summary.elapsed()));
-        // A SIGHUP that came before its wake-up byte was registered (start-up) set only the flag.
-        if hup.load(Ordering::Relaxed) {
-            timeout = Some(Duration::ZERO);
-        }
+    let tick_died = MainLoop {
+        path,
+        cfg: &cfg,
+        signals: &signals,
+        inbox: &inbox_tx,
+        shared: &shared,
+        info: &info,
         #[cfg(feature = "test-hooks")]
-        if stall_file.is_some() {
-            timeout = Some(timeout.map_or(STALL_POLL, |t| t.min(STALL_POLL)));
-        }
-        wake.wait(timeout);
-        if term.load(Ordering::Relaxed) {
-            break;
-        }
-        if hup.swap(false, Ordering::Relaxed) {
-            let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Reloading]);
-            match config::load::<DaemonConfig>(path) {
-                Ok(new_cfg) => {
-                    if new_cfg.ipc != cfg.ipc {
-                        warn!("ipc settings changed in the new config; they take effect only on restart");
-                    }
-                    info!(config = %path.display(), "SIGHUP: new configuration valid; applying at the next tick");
-                    if inbox_tx
-                        .send(tick::TickMsg::Reload(Box::new(new_cfg)))
-                        .is_err()
-                    {
-                        error!("tick thread gone; cannot reload");
-                    }
-                }
-                Err(e) => {
-                    failed_reloads += 1;
-                    error!(error = %e, failed_reloads, "SIGHUP: new configuration rejected; keeping the running one");
-                    let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Ready]);
-                }
-            }
-        }
-        #[cfg(feature = "test-hooks")]
-        if let Some(f) = &stall_file {
-            stall.store(f.exists(), Ordering::Relaxed);
-        }
-        if tick_ended.load(Ordering::Acquire) && !term.load(Ordering::Relaxed) {
-            error!("tick thread ended unexpectedly; stopping with an error");
-            tick_died = true;
-            term.store(true, Ordering::Relaxed);
-            break;
-        }
-        if summary_interval.is_some_and(|d| last_summary.elapsed() >= d) {
-            last_summary = Instant::now();
-            let r = control::status_report(&shared, &info_static);
-            let stale = r
-                .loops
-                .iter()
-                .filter(|l| l.quality == Some(crate::loop_core::Quality::StaleInput))
-                .count();
-            info!(
-                ticks = r.tick.ticks,
-                overruns = r.tick.overruns,
-                latency_p99_us = r.latency.p99_ns as f64 / 1e3,
-                latency_max_us = r.latency.max_ns as f64 / 1e3,
-                exec_p99_us = r.exec.p99_ns as f64 / 1e3,
-                loops = r.loops.len(),
-                stale,
-                log_lines_dropped = r.log_lines_dropped,
-                "tick statistics"
-            );
-        }
+        stall: (
+            &stall,
+            std::env::var_os(STALL_FILE_ENV).map(std::path::PathBuf::from),
+        ),
     }
+    .run();
     let _ = sd_notify::notify(false, &[sd_notify::NotifyState::Stopping]);
     info!("shutting down");
     let _ = tick_thread.join();
