@@ -314,8 +314,42 @@ impl GatewayConfig {
     }
 }
 
+/// The checks of a gateway configuration, in the order the first failure is reported.
 impl Validate for GatewayConfig {
     fn validate(&self) -> Result<(), Invalid> {
+        self.validate_gateway_ipc_log()?;
+        let (m, o) = (&self.modbus, &self.opcua);
+        let modbus_addr = parse_listen(&m.listen, "modbus.listen")?;
+        validate_modbus(m)?;
+        let opcua_addr = parse_listen(&o.listen, "opcua.listen")?;
+        validate_opcua_security(o)?;
+        validate_opcua_connections(o)?;
+        if o.enabled {
+            check(o.anonymous || !o.users.is_empty(), "opcua.user", || {
+                "with opcua.anonymous = false at least one [[opcua.user]] is needed".into()
+            })?;
+            if m.enabled {
+                check(opcua_addr != modbus_addr, "opcua.listen", || {
+                    format!("is the same address as modbus.listen ({modbus_addr})")
+                })?;
+            }
+        }
+        validate_opcua_users(&o.users)?;
+        check(!o.pki_dir.is_empty(), "opcua.pki_dir", || {
+            "must not be empty".into()
+        })?;
+        check(
+            o.max_sessions >= 1 && o.max_sessions <= 1024,
+            "opcua.max_sessions",
+            || format!("must be between 1 and 1024, got {}", o.max_sessions),
+        )?;
+        self.validate_loops()
+    }
+}
+
+impl GatewayConfig {
+    /// `[gateway]`, `[ipc]`, `[log]`, and that at least one server is on.
+    fn validate_gateway_ipc_log(&self) -> Result<(), Invalid> {
         check(
             self.gateway.command_timeout_ms >= 1 && self.gateway.command_timeout_ms <= 3_600_000,
             "gateway.command_timeout_ms",
@@ -357,214 +391,12 @@ impl Validate for GatewayConfig {
             "modbus.enabled",
             || "at least one of modbus.enabled and opcua.enabled must be true".into(),
         )?;
-        let m = &self.modbus;
-        let modbus_addr = parse_listen(&m.listen, "modbus.listen")?;
-        check(
-            m.max_connections >= 1 && m.max_connections <= 1024,
-            "modbus.max_connections",
-            || format!("must be between 1 and 1024, got {}", m.max_connections),
-        )?;
-        check(
-            m.idle_timeout_s.is_finite() && m.idle_timeout_s >= 0.1 && m.idle_timeout_s <= 86400.0,
-            "modbus.idle_timeout_s",
-            || format!("must be between 0.1 and 86400 s, got {}", m.idle_timeout_s),
-        )?;
-        for (list, name) in [(&m.allow, "modbus.allow"), (&m.dcs, "modbus.dcs")] {
-            for (i, a) in list.iter().enumerate() {
-                crate::access::AddrRule::parse(a).map_err(|r| (format!("{name}[{i}]"), r))?;
-            }
-        }
-        check(
-            m.max_connections_per_address >= 1
-                && m.max_connections_per_address <= m.max_connections,
-            "modbus.max_connections_per_address",
-            || {
-                format!(
-                    "must be between 1 and modbus.max_connections ({}), got {}",
-                    m.max_connections, m.max_connections_per_address
-                )
-            },
-        )?;
-        check(
-            m.dcs_reserved_connections < m.max_connections,
-            "modbus.dcs_reserved_connections",
-            || {
-                format!(
-                    "must be less than modbus.max_connections ({}), got {}",
-                    m.max_connections, m.dcs_reserved_connections
-                )
-            },
-        )?;
-        check(
-            m.dcs_reserved_connections == 0 || !m.dcs.is_empty(),
-            "modbus.dcs",
-            || "modbus.dcs_reserved_connections > 0 needs the DCS addresses in modbus.dcs".into(),
-        )?;
-        check(
-            m.frame_timeout_s.is_finite() && m.frame_timeout_s >= 0.1 && m.frame_timeout_s <= 60.0,
-            "modbus.frame_timeout_s",
-            || format!("must be between 0.1 and 60 s, got {}", m.frame_timeout_s),
-        )?;
-        let o = &self.opcua;
-        let opcua_addr = parse_listen(&o.listen, "opcua.listen")?;
-        check(
-            !o.security_policies.is_empty(),
-            "opcua.security_policies",
-            || "must name at least one policy".into(),
-        )?;
-        let mut seen = std::collections::HashSet::new();
-        for (i, p) in o.security_policies.iter().enumerate() {
-            check(
-                SECURITY_POLICIES.contains(&p.as_str()) || p == "None",
-                &format!("opcua.security_policies[{i}]"),
-                || {
-                    format!(
-                        "must be one of {}, None; got {p:?}",
-                        SECURITY_POLICIES.join(", ")
-                    )
-                },
-            )?;
-            check(
-                seen.insert(p.as_str()),
-                &format!("opcua.security_policies[{i}]"),
-                || format!("{p:?} listed twice"),
-            )?;
-        }
-        if o.enabled && !o.users.is_empty() {
-            check(
-                o.security_policies.iter().any(|p| p != "None"),
-                "opcua.security_policies",
-                || "users log in only over a secure policy: list one besides None".into(),
-            )?;
-        }
-        for (i, h) in o.host_names.iter().enumerate() {
-            check(
-                !h.is_empty()
-                    && h.len() <= 253
-                    && h.chars()
-                        .all(|c| c.is_ascii_alphanumeric() || ".-:".contains(c)),
-                &format!("opcua.host_names[{i}]"),
-                || format!("must be a host name or IP address, got {h:?}"),
-            )?;
-        }
-        check(
-            (1..=7300).contains(&o.certificate_days),
-            "opcua.certificate_days",
-            || format!("must be between 1 and 7300, got {}", o.certificate_days),
-        )?;
-        check(
-            (1..=1000).contains(&o.login_max_failures),
-            "opcua.login_max_failures",
-            || format!("must be between 1 and 1000, got {}", o.login_max_failures),
-        )?;
-        check(
-            o.login_lockout_s.is_finite()
-                && o.login_lockout_s >= 0.0
-                && o.login_lockout_s <= 86400.0,
-            "opcua.login_lockout_s",
-            || format!("must be between 0 and 86400 s, got {}", o.login_lockout_s),
-        )?;
-        check(
-            o.session_timeout_s.is_finite()
-                && o.session_timeout_s >= 1.0
-                && o.session_timeout_s <= 3600.0,
-            "opcua.session_timeout_s",
-            || format!("must be between 1 and 3600 s, got {}", o.session_timeout_s),
-        )?;
-        check(
-            o.max_connections >= 1 && o.max_connections <= 1024,
-            "opcua.max_connections",
-            || format!("must be between 1 and 1024, got {}", o.max_connections),
-        )?;
-        check(
-            o.max_connections_per_address >= 1
-                && o.max_connections_per_address <= o.max_connections,
-            "opcua.max_connections_per_address",
-            || {
-                format!(
-                    "must be between 1 and opcua.max_connections ({}), got {}",
-                    o.max_connections, o.max_connections_per_address
-                )
-            },
-        )?;
-        for (i, a) in o.dcs.iter().enumerate() {
-            crate::access::AddrRule::parse(a).map_err(|r| (format!("opcua.dcs[{i}]"), r))?;
-        }
-        check(
-            o.dcs_reserved_connections < o.max_connections,
-            "opcua.dcs_reserved_connections",
-            || {
-                format!(
-                    "must be less than opcua.max_connections ({}), got {}",
-                    o.max_connections, o.dcs_reserved_connections
-                )
-            },
-        )?;
-        check(
-            o.dcs_reserved_connections == 0 || !o.dcs.is_empty(),
-            "opcua.dcs",
-            || "opcua.dcs_reserved_connections > 0 needs the DCS addresses in opcua.dcs".into(),
-        )?;
-        check(
-            o.handshake_timeout_s.is_finite()
-                && o.handshake_timeout_s >= 0.1
-                && o.handshake_timeout_s <= 60.0,
-            "opcua.handshake_timeout_s",
-            || {
-                format!(
-                    "must be between 0.1 and 60 s, got {}",
-                    o.handshake_timeout_s
-                )
-            },
-        )?;
-        if o.enabled {
-            check(o.anonymous || !o.users.is_empty(), "opcua.user", || {
-                "with opcua.anonymous = false at least one [[opcua.user]] is needed".into()
-            })?;
-            if m.enabled {
-                check(opcua_addr != modbus_addr, "opcua.listen", || {
-                    format!("is the same address as modbus.listen ({modbus_addr})")
-                })?;
-            }
-        }
-        let mut names = std::collections::HashSet::new();
-        for (i, u) in o.users.iter().enumerate() {
-            let key = |k: &str| format!("opcua.user[{i}].{k}");
-            check(
-                !u.user.is_empty() && u.user.len() <= 64 && !u.user.chars().any(char::is_control),
-                &key("user"),
-                || "must be 1-64 printable characters".into(),
-            )?;
-            check(names.insert(u.user.as_str()), &key("user"), || {
-                format!("duplicate user {:?}", u.user)
-            })?;
-            check(u.password.is_none(), &key("password"), || {
-                "clear-text passwords are not accepted: store password_hash (from \
-                 `stictiond-gateway hash-password`) or password_hash_file"
-                    .into()
-            })?;
-            check(
-                u.password_hash.is_some() != u.password_hash_file.is_some(),
-                &key("password_hash"),
-                || "give exactly one of password_hash and password_hash_file".into(),
-            )?;
-            if let Some(h) = &u.password_hash {
-                crate::access::check_hash(h).map_err(|r| (key("password_hash"), r))?;
-            }
-            if let Some(f) = &u.password_hash_file {
-                check(!f.is_empty(), &key("password_hash_file"), || {
-                    "must not be empty".into()
-                })?;
-            }
-        }
-        check(!o.pki_dir.is_empty(), "opcua.pki_dir", || {
-            "must not be empty".into()
-        })?;
-        check(
-            o.max_sessions >= 1 && o.max_sessions <= 1024,
-            "opcua.max_sessions",
-            || format!("must be between 1 and 1024, got {}", o.max_sessions),
-        )?;
+        Ok(())
+    }
+
+    /// `[[loop]]`: ids and names unique, each Modbus block inside the register space and apart
+    /// from the others.
+    fn validate_loops(&self) -> Result<(), Invalid> {
         check(!self.loops.is_empty(), "loop", || {
             "at least one [[loop]] is needed".into()
         })?;
@@ -587,9 +419,9 @@ impl Validate for GatewayConfig {
                 &key("name"),
                 || {
                     format!(
-                        "must be at most 64 characters of A-Z a-z 0-9 _ - (it names the OPC UA object), got {:?}",
-                        l.name
-                    )
+                    "must be at most 64 characters of A-Z a-z 0-9 _ - (it names the OPC UA object), got {:?}",
+                    l.name
+                )
                 },
             )?;
             check(tags.insert(l.tag()), &key("name"), || {
@@ -604,8 +436,8 @@ impl Validate for GatewayConfig {
                 &key("modbus_base"),
                 || {
                     format!(
-                        "the block of {MODBUS_BLOCK_LEN} registers at {base} does not fit below 65536"
-                    )
+                    "the block of {MODBUS_BLOCK_LEN} registers at {base} does not fit below 65536"
+                )
                 },
             )?;
             blocks.push((base, i));
@@ -618,13 +450,215 @@ impl Validate for GatewayConfig {
                 &format!("loop[{}].modbus_base", ia.max(ib)),
                 || {
                     format!(
-                        "the blocks of loop[{ia}] (at {a}) and loop[{ib}] (at {b}) overlap: each has {MODBUS_BLOCK_LEN} registers"
-                    )
+                    "the blocks of loop[{ia}] (at {a}) and loop[{ib}] (at {b}) overlap: each has {MODBUS_BLOCK_LEN} registers"
+                )
                 },
             )?;
         }
         Ok(())
     }
+}
+
+/// `[modbus]` (its `listen` is parsed by the caller).
+fn validate_modbus(m: &ModbusConfig) -> Result<(), Invalid> {
+    check(
+        m.max_connections >= 1 && m.max_connections <= 1024,
+        "modbus.max_connections",
+        || format!("must be between 1 and 1024, got {}", m.max_connections),
+    )?;
+    check(
+        m.idle_timeout_s.is_finite() && m.idle_timeout_s >= 0.1 && m.idle_timeout_s <= 86400.0,
+        "modbus.idle_timeout_s",
+        || format!("must be between 0.1 and 86400 s, got {}", m.idle_timeout_s),
+    )?;
+    for (list, name) in [(&m.allow, "modbus.allow"), (&m.dcs, "modbus.dcs")] {
+        for (i, a) in list.iter().enumerate() {
+            crate::access::AddrRule::parse(a).map_err(|r| (format!("{name}[{i}]"), r))?;
+        }
+    }
+    check(
+        m.max_connections_per_address >= 1 && m.max_connections_per_address <= m.max_connections,
+        "modbus.max_connections_per_address",
+        || {
+            format!(
+                "must be between 1 and modbus.max_connections ({}), got {}",
+                m.max_connections, m.max_connections_per_address
+            )
+        },
+    )?;
+    check(
+        m.dcs_reserved_connections < m.max_connections,
+        "modbus.dcs_reserved_connections",
+        || {
+            format!(
+                "must be less than modbus.max_connections ({}), got {}",
+                m.max_connections, m.dcs_reserved_connections
+            )
+        },
+    )?;
+    check(
+        m.dcs_reserved_connections == 0 || !m.dcs.is_empty(),
+        "modbus.dcs",
+        || "modbus.dcs_reserved_connections > 0 needs the DCS addresses in modbus.dcs".into(),
+    )?;
+    check(
+        m.frame_timeout_s.is_finite() && m.frame_timeout_s >= 0.1 && m.frame_timeout_s <= 60.0,
+        "modbus.frame_timeout_s",
+        || format!("must be between 0.1 and 60 s, got {}", m.frame_timeout_s),
+    )?;
+    Ok(())
+}
+
+/// `[opcua]`: security policies, host names, certificate life and login lockout.
+fn validate_opcua_security(o: &OpcUaConfig) -> Result<(), Invalid> {
+    check(
+        !o.security_policies.is_empty(),
+        "opcua.security_policies",
+        || "must name at least one policy".into(),
+    )?;
+    let mut seen = std::collections::HashSet::new();
+    for (i, p) in o.security_policies.iter().enumerate() {
+        check(
+            SECURITY_POLICIES.contains(&p.as_str()) || p == "None",
+            &format!("opcua.security_policies[{i}]"),
+            || {
+                format!(
+                    "must be one of {}, None; got {p:?}",
+                    SECURITY_POLICIES.join(", ")
+                )
+            },
+        )?;
+        check(
+            seen.insert(p.as_str()),
+            &format!("opcua.security_policies[{i}]"),
+            || format!("{p:?} listed twice"),
+        )?;
+    }
+    if o.enabled && !o.users.is_empty() {
+        check(
+            o.security_policies.iter().any(|p| p != "None"),
+            "opcua.security_policies",
+            || "users log in only over a secure policy: list one besides None".into(),
+        )?;
+    }
+    for (i, h) in o.host_names.iter().enumerate() {
+        check(
+            !h.is_empty()
+                && h.len() <= 253
+                && h.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || ".-:".contains(c)),
+            &format!("opcua.host_names[{i}]"),
+            || format!("must be a host name or IP address, got {h:?}"),
+        )?;
+    }
+    check(
+        (1..=7300).contains(&o.certificate_days),
+        "opcua.certificate_days",
+        || format!("must be between 1 and 7300, got {}", o.certificate_days),
+    )?;
+    check(
+        (1..=1000).contains(&o.login_max_failures),
+        "opcua.login_max_failures",
+        || format!("must be between 1 and 1000, got {}", o.login_max_failures),
+    )?;
+    check(
+        o.login_lockout_s.is_finite() && o.login_lockout_s >= 0.0 && o.login_lockout_s <= 86400.0,
+        "opcua.login_lockout_s",
+        || format!("must be between 0 and 86400 s, got {}", o.login_lockout_s),
+    )?;
+    Ok(())
+}
+
+/// `[opcua]`: sessions, connection limits and the DCS reservation.
+fn validate_opcua_connections(o: &OpcUaConfig) -> Result<(), Invalid> {
+    check(
+        o.session_timeout_s.is_finite()
+            && o.session_timeout_s >= 1.0
+            && o.session_timeout_s <= 3600.0,
+        "opcua.session_timeout_s",
+        || format!("must be between 1 and 3600 s, got {}", o.session_timeout_s),
+    )?;
+    check(
+        o.max_connections >= 1 && o.max_connections <= 1024,
+        "opcua.max_connections",
+        || format!("must be between 1 and 1024, got {}", o.max_connections),
+    )?;
+    check(
+        o.max_connections_per_address >= 1 && o.max_connections_per_address <= o.max_connections,
+        "opcua.max_connections_per_address",
+        || {
+            format!(
+                "must be between 1 and opcua.max_connections ({}), got {}",
+                o.max_connections, o.max_connections_per_address
+            )
+        },
+    )?;
+    for (i, a) in o.dcs.iter().enumerate() {
+        crate::access::AddrRule::parse(a).map_err(|r| (format!("opcua.dcs[{i}]"), r))?;
+    }
+    check(
+        o.dcs_reserved_connections < o.max_connections,
+        "opcua.dcs_reserved_connections",
+        || {
+            format!(
+                "must be less than opcua.max_connections ({}), got {}",
+                o.max_connections, o.dcs_reserved_connections
+            )
+        },
+    )?;
+    check(
+        o.dcs_reserved_connections == 0 || !o.dcs.is_empty(),
+        "opcua.dcs",
+        || "opcua.dcs_reserved_connections > 0 needs the DCS addresses in opcua.dcs".into(),
+    )?;
+    check(
+        o.handshake_timeout_s.is_finite()
+            && o.handshake_timeout_s >= 0.1
+            && o.handshake_timeout_s <= 60.0,
+        "opcua.handshake_timeout_s",
+        || {
+            format!(
+                "must be between 0.1 and 60 s, got {}",
+                o.handshake_timeout_s
+            )
+        },
+    )?;
+    Ok(())
+}
+
+/// `[[opcua.user]]`: unique printable names, a password hash (never a clear-text password).
+fn validate_opcua_users(users: &[OpcUaUser]) -> Result<(), Invalid> {
+    let mut names = std::collections::HashSet::new();
+    for (i, u) in users.iter().enumerate() {
+        let key = |k: &str| format!("opcua.user[{i}].{k}");
+        check(
+            !u.user.is_empty() && u.user.len() <= 64 && !u.user.chars().any(char::is_control),
+            &key("user"),
+            || "must be 1-64 printable characters".into(),
+        )?;
+        check(names.insert(u.user.as_str()), &key("user"), || {
+            format!("duplicate user {:?}", u.user)
+        })?;
+        check(u.password.is_none(), &key("password"), || {
+            "clear-text passwords are not accepted: store password_hash (from \
+             `stictiond-gateway hash-password`) or password_hash_file"
+                .into()
+        })?;
+        check(
+            u.password_hash.is_some() != u.password_hash_file.is_some(),
+            &key("password_hash"),
+            || "give exactly one of password_hash and password_hash_file".into(),
+        )?;
+        if let Some(h) = &u.password_hash {
+            crate::access::check_hash(h).map_err(|r| (key("password_hash"), r))?;
+        }
+        if let Some(f) = &u.password_hash_file {
+            check(!f.is_empty(), &key("password_hash_file"), || {
+                "must not be empty".into()
+            })?;
+        }
+    }
+    Ok(())
 }
 #[cfg(test)]
 mod tests {

@@ -90,44 +90,10 @@ async fn serve(cfg: GatewayConfig) -> Result<(), GatewayError> {
     let mut opcua_task = None;
     let started = async {
         if cfg.modbus.enabled {
-            let addr = config::parse_listen(&cfg.modbus.listen, "modbus.listen")
-                .map_err(|(k, r)| GatewayError::Startup(format!("{k}: {r}")))?;
-            let listener = modbus::bind(addr)
-                .await
-                .map_err(|e| GatewayError::Startup(format!("modbus.listen {addr}: {e}")))?;
-            let mut opts = modbus::ModbusOptions::of(&cfg.modbus);
-            opts.read_only = cfg.loops.iter().map(|l| l.read_only).collect();
-            info!(listen = %addr, word_order = ?opts.word_order, loops = state.loops().len(), "Modbus TCP server listening");
-            modbus_task = Some(tokio::spawn(modbus::serve(
-                listener,
-                Arc::clone(&state),
-                opts,
-                Arc::clone(&modbus_stats),
-            )));
+            modbus_task = Some(start_modbus(&cfg, &state, &modbus_stats).await?);
         }
         if cfg.opcua.enabled {
-            let server = opcua::build(
-                &cfg.opcua,
-                &cfg.loops,
-                Arc::clone(&state),
-                Arc::clone(&opcua_stats),
-            )
-                .await
-                .map_err(|e| GatewayError::Startup(e.to_string()))?;
-            let handle = server.handle();
-            info!(
-                endpoint = %format!("opc.tcp://{}/", cfg.opcua.listen),
-                anonymous = cfg.opcua.anonymous,
-                users = cfg.opcua.users.len(),
-                security_policies = %cfg.opcua.security_policies.join(","),
-                "OPC UA server listening"
-            );
-            let task = tokio::spawn(async move {
-                if let Err(e) = server.run().await {
-                    error!(error = %e, "OPC UA server stopped");
-                }
-            });
-            opcua_task = Some((handle, task));
+            opcua_task = Some(start_opcua(&cfg, &state, &opcua_stats).await?);
         }
         Ok::<_, GatewayError>(())
     }
@@ -171,6 +137,53 @@ async fn serve(cfg: GatewayConfig) -> Result<(), GatewayError> {
     let _ = tokio::time::timeout(Duration::from_secs(2), joiner).await;
     log_summary(&state, &modbus_stats, &opcua_stats);
     Ok(())
+}
+
+/// Binds the Modbus TCP listener and spawns its server.
+async fn start_modbus(
+    cfg: &GatewayConfig,
+    state: &Arc<state::State>,
+    stats: &Arc<modbus::ModbusStats>,
+) -> Result<tokio::task::JoinHandle<()>, GatewayError> {
+    let addr = config::parse_listen(&cfg.modbus.listen, "modbus.listen")
+        .map_err(|(k, r)| GatewayError::Startup(format!("{k}: {r}")))?;
+    let listener = modbus::bind(addr)
+        .await
+        .map_err(|e| GatewayError::Startup(format!("modbus.listen {addr}: {e}")))?;
+    let mut opts = modbus::ModbusOptions::of(&cfg.modbus);
+    opts.read_only = cfg.loops.iter().map(|l| l.read_only).collect();
+    info!(listen = %addr, word_order = ?opts.word_order, loops = state.loops().len(), "Modbus TCP server listening");
+    Ok(tokio::spawn(modbus::serve(
+        listener,
+        Arc::clone(state),
+        opts,
+        Arc::clone(stats),
+    )))
+}
+
+/// Builds the OPC UA server, binds it and spawns it; returns its stop handle and task.
+async fn start_opcua(
+    cfg: &GatewayConfig,
+    state: &Arc<state::State>,
+    stats: &Arc<opcua::OpcUaStats>,
+) -> Result<(::opcua::server::ServerHandle, tokio::task::JoinHandle<()>), GatewayError> {
+    let server = opcua::build(&cfg.opcua, &cfg.loops, Arc::clone(state), Arc::clone(stats))
+        .await
+        .map_err(|e| GatewayError::Startup(e.to_string()))?;
+    let handle = server.handle();
+    info!(
+        endpoint = %format!("opc.tcp://{}/", cfg.opcua.listen),
+        anonymous = cfg.opcua.anonymous,
+        users = cfg.opcua.users.len(),
+        security_policies = %cfg.opcua.security_policies.join(","),
+        "OPC UA server listening"
+    );
+    let task = tokio::spawn(async move {
+        if let Err(e) = server.run().await {
+            error!(error = %e, "OPC UA server stopped");
+        }
+    });
+    Ok((handle, task))
 }
 
 fn log_summary(st: &state::State, m: &modbus::ModbusStats, o: &opcua::OpcUaStats) {

@@ -29,7 +29,7 @@
 
 use super::access::{escape, verify_password, LoginGuard, Verdict, DUMMY_HASH};
 use super::front::{Front, FrontOptions, FrontStats, Peer, Peers};
-use super::state::State;
+use super::state::{LoopInfo, State};
 use crate::config::{GatewayLoop, OpcUaConfig};
 use crate::ipc::{method_name_of, monotonic_ns, quality_code};
 use opcua::crypto::SecurityPolicy;
@@ -38,7 +38,9 @@ use opcua::server::address_space::AccessLevel;
 use opcua::server::authenticator::{
     user_pass_security_policy_id, AuthManager, Password, UserToken,
 };
-use opcua::server::node_manager::memory::{simple_node_manager, SimpleNodeManager};
+use opcua::server::node_manager::memory::{
+    simple_node_manager, SimpleNodeManager, SimpleNodeManagerImpl,
+};
 use opcua::server::{ServerBuilder, ServerEndpoint, ServerHandle};
 use opcua::types::{
     BuildInfo, DataTypeId, DataValue, DateTime, MessageSecurityMode, NodeId, NumericRange,
@@ -344,6 +346,46 @@ fn number(v: &DataValue) -> Option<f64> {
     }
 }
 
+/// Creates the server's own certificate if there is none (logged), and warns when it expires
+/// within 30 days.
+fn check_own_certificate(cfg: &OpcUaConfig) -> Result<(), OpcUaError> {
+    let (own, created) =
+        super::pki::ensure_own(cfg).map_err(|e| OpcUaError::Build(e.to_string()))?;
+    if created {
+        tracing::info!(pki_dir = %cfg.pki_dir, thumbprint = %own.thumbprint().as_hex_string(), "OPC UA server certificate created");
+    }
+    if let Ok(until) = own.not_after() {
+        let left = until.timestamp() - DateTime::now().as_chrono().timestamp();
+        if left < 30 * 86400 {
+            tracing::warn!(not_after = %DateTime::from(until), "the OPC UA server certificate expires within 30 days (or has): `stictiond-gateway pki renew`");
+        }
+    }
+    Ok(())
+}
+
+/// One endpoint per configured policy and mode (`None` only unsecured; the others sign, and sign
+/// and encrypt); the first is the default.
+fn with_endpoints(mut builder: ServerBuilder, policies: &[String]) -> ServerBuilder {
+    let mut first = None;
+    for name in policies {
+        let policy = policy_of(name);
+        let modes: &[MessageSecurityMode] = if policy == SecurityPolicy::None {
+            &[MessageSecurityMode::None]
+        } else {
+            &[
+                MessageSecurityMode::Sign,
+                MessageSecurityMode::SignAndEncrypt,
+            ]
+        };
+        for &mode in modes {
+            let id = format!("{name}-{mode}");
+            builder = builder.add_endpoint(&id, ServerEndpoint::new("/", policy, mode, &[]));
+            first.get_or_insert(id);
+        }
+    }
+    builder.default_endpoint(first.expect("validated: at least one policy"))
+}
+
 /// Builds the server for `cfg` over `state` and binds its listener.
 pub async fn build(
     cfg: &OpcUaConfig,
@@ -356,23 +398,13 @@ pub async fn build(
         .parse()
         .map_err(|_| OpcUaError::Build(format!("bad opcua.listen {:?}", cfg.listen)))?;
     let users = user_hashes(cfg).map_err(|(k, r)| OpcUaError::Build(format!("{k}: {r}")))?;
-    let (own, created) =
-        super::pki::ensure_own(cfg).map_err(|e| OpcUaError::Build(e.to_string()))?;
-    if created {
-        tracing::info!(pki_dir = %cfg.pki_dir, thumbprint = %own.thumbprint().as_hex_string(), "OPC UA server certificate created");
-    }
-    if let Ok(until) = own.not_after() {
-        let left = until.timestamp() - DateTime::now().as_chrono().timestamp();
-        if left < 30 * 86400 {
-            tracing::warn!(not_after = %DateTime::from(until), "the OPC UA server certificate expires within 30 days (or has): `stictiond-gateway pki renew`");
-        }
-    }
+    check_own_certificate(cfg)?;
     let guard = Arc::new(LoginGuard::new(
         cfg.login_max_failures,
         Duration::from_secs_f64(cfg.login_lockout_s),
     ));
     let peers = Arc::new(Peers::default());
-    let mut builder = ServerBuilder::new()
+    let builder = ServerBuilder::new()
         .application_name("stictiond gateway")
         .application_uri("urn:stictiond:gateway:server")
         .product_uri("urn:stictiond")
@@ -408,24 +440,7 @@ pub async fn build(
             },
             "stictiond",
         ));
-    let mut first = None;
-    for name in &cfg.security_policies {
-        let policy = policy_of(name);
-        let modes: &[MessageSecurityMode] = if policy == SecurityPolicy::None {
-            &[MessageSecurityMode::None]
-        } else {
-            &[
-                MessageSecurityMode::Sign,
-                MessageSecurityMode::SignAndEncrypt,
-            ]
-        };
-        for &mode in modes {
-            let id = format!("{name}-{mode}");
-            builder = builder.add_endpoint(&id, ServerEndpoint::new("/", policy, mode, &[]));
-            first.get_or_insert(id);
-        }
-    }
-    let builder = builder.default_endpoint(first.expect("validated: at least one policy"));
+    let builder = with_endpoints(builder, &cfg.security_policies);
     let (server, handle) = builder.build().map_err(OpcUaError::Build)?;
     populate(&handle, &state, &stats, loops)?;
     let public = TcpListener::bind(addr)
@@ -494,6 +509,8 @@ impl OpcUaServer {
     }
 }
 
+/// The address space: one object per loop with its variables, their read callbacks (the live
+/// view of the state) and, unless the loop is read-only, the write callbacks of OP, SP and PV.
 fn populate(
     handle: &ServerHandle,
     state: &Arc<State>,
@@ -510,153 +527,129 @@ fn populate(
     let mut space = nm.address_space().write();
     let inner = nm.inner();
     for (i, l) in state.loops().iter().enumerate() {
-        let obj = NodeId::new(ns, l.tag.clone());
-        ObjectBuilder::new(&obj, QualifiedName::new(ns, l.tag.as_str()), l.tag.as_str())
-            .description(format!("stiction-compensated loop {}", l.id))
-            .organized_by(ObjectId::ObjectsFolder)
-            .insert(&mut *space);
-        let var = |name: &str| NodeId::new(ns, format!("{}.{name}", l.tag));
-        let add = |space: &mut opcua::server::address_space::AddressSpace,
-                   name: &str,
-                   data_type: DataTypeId,
-                   initial: Variant,
-                   writable: bool| {
-            let mut b = VariableBuilder::new(&var(name), QualifiedName::new(ns, name), name)
-                .data_type(data_type)
-                .value(initial)
-                .component_of(obj.clone());
-            if writable {
-                b = b.writable();
-            }
-            b.insert(space);
-        };
         let writable = !loops.get(i).is_some_and(|c| c.read_only);
-        for name in ["OP", "SP", "PV"] {
-            add(
-                &mut space,
-                name,
-                DataTypeId::Double,
-                0.0f64.into(),
-                writable,
-            );
+        add_loop_nodes(&mut space, ns, l, writable);
+        add_read_callbacks(inner, ns, state, i);
+        if writable {
+            add_write_callbacks(inner, ns, state, stats, i);
         }
-        add(
-            &mut space,
-            "Command",
-            DataTypeId::Double,
-            0.0f64.into(),
-            false,
-        );
-        add(
-            &mut space,
-            "CompensationTerm",
-            DataTypeId::Double,
-            0.0f64.into(),
-            false,
-        );
-        add(
-            &mut space,
+    }
+    Ok(())
+}
+
+/// Loop `l`'s object and its variables (OP, SP and PV writable if `writable`).
+fn add_loop_nodes(
+    space: &mut opcua::server::address_space::AddressSpace,
+    ns: u16,
+    l: &LoopInfo,
+    writable: bool,
+) {
+    let obj = NodeId::new(ns, l.tag.clone());
+    ObjectBuilder::new(&obj, QualifiedName::new(ns, l.tag.as_str()), l.tag.as_str())
+        .description(format!("stiction-compensated loop {}", l.id))
+        .organized_by(ObjectId::ObjectsFolder)
+        .insert(space);
+    let vars: [(&str, DataTypeId, Variant, bool); 12] = [
+        ("OP", DataTypeId::Double, 0.0f64.into(), writable),
+        ("SP", DataTypeId::Double, 0.0f64.into(), writable),
+        ("PV", DataTypeId::Double, 0.0f64.into(), writable),
+        ("Command", DataTypeId::Double, 0.0f64.into(), false),
+        ("CompensationTerm", DataTypeId::Double, 0.0f64.into(), false),
+        (
             "Quality",
             DataTypeId::StatusCode,
             Variant::StatusCode(StatusCode::BadNoCommunication),
             false,
-        );
-        add(
-            &mut space,
-            "Method",
-            DataTypeId::String,
-            "none".into(),
-            false,
-        );
-        add(
-            &mut space,
-            "Enabled",
-            DataTypeId::Boolean,
-            false.into(),
-            false,
-        );
-        add(
-            &mut space,
-            "Heartbeat",
-            DataTypeId::UInt32,
-            0u32.into(),
-            false,
-        );
-        add(&mut space, "OpSeq", DataTypeId::UInt64, 0u64.into(), false);
-        add(
-            &mut space,
-            "CommandSeq",
-            DataTypeId::UInt64,
-            0u64.into(),
-            false,
-        );
-        add(
-            &mut space,
-            "CommandAge",
-            DataTypeId::Double,
-            (-1.0f64).into(),
-            false,
-        );
-
-        type Getter = fn(&super::state::View) -> Variant;
-        let getters: [(&str, Getter); 12] = [
-            ("OP", |v| v.op.into()),
-            ("SP", |v| v.sp.into()),
-            ("PV", |v| v.pv.into()),
-            ("Command", |v| v.u.into()),
-            ("CompensationTerm", |v| v.fk.into()),
-            ("Quality", |v| Variant::StatusCode(status_of(v.quality))),
-            ("Method", |v| method_name_of(v.method).into()),
-            ("Enabled", |v| (v.enabled != 0).into()),
-            ("Heartbeat", |v| v.heartbeat.into()),
-            ("OpSeq", |v| v.op_seq.into()),
-            ("CommandSeq", |v| v.cmd_seq.into()),
-            ("CommandAge", |v| {
-                v.cmd_age_ms.map_or(-1.0, |a| a as f64).into()
-            }),
-        ];
-        for (name, get) in getters {
-            let st = Arc::clone(state);
-            inner.add_read_callback(var(name), move |_range, _ts, _age| {
-                Ok(DataValue::new_now(get(&st.view(i, monotonic_ns()))))
-            });
+        ),
+        ("Method", DataTypeId::String, "none".into(), false),
+        ("Enabled", DataTypeId::Boolean, false.into(), false),
+        ("Heartbeat", DataTypeId::UInt32, 0u32.into(), false),
+        ("OpSeq", DataTypeId::UInt64, 0u64.into(), false),
+        ("CommandSeq", DataTypeId::UInt64, 0u64.into(), false),
+        ("CommandAge", DataTypeId::Double, (-1.0f64).into(), false),
+    ];
+    for (name, data_type, initial, writable) in vars {
+        let var = NodeId::new(ns, format!("{}.{name}", l.tag));
+        let mut b = VariableBuilder::new(&var, QualifiedName::new(ns, name), name)
+            .data_type(data_type)
+            .value(initial)
+            .component_of(obj.clone());
+        if writable {
+            b = b.writable();
         }
-        if !writable {
-            continue;
-        }
-        for name in ["OP", "SP", "PV"] {
-            let (st, stats) = (Arc::clone(state), Arc::clone(stats));
-            let which = name.to_string();
-            let tag = l.tag.clone();
-            inner.add_write_callback(var(name), move |value, range: &NumericRange| {
-                let (user, peer, subject) = who_of(&UserToken(current_user()));
-                let Some(x) = number(&value).filter(|_| matches!(range, NumericRange::None)) else {
-                    stats.rejected.fetch_add(1, Ordering::Relaxed);
-                    tracing::warn!(target: "stictiond::audit", audit = "write_refused", protocol = "opcua", peer = %peer, subject = %subject, user = %user, r#loop = %tag, var = %which, reason = "not a number", "OPC UA write refused");
-                    return StatusCode::BadTypeMismatch;
-                };
-                let before = st.view(i, monotonic_ns());
-                let old = match which.as_str() {
-                    "OP" => {
-                        st.write(i, Some(x), None, None);
-                        before.op
-                    }
-                    "SP" => {
-                        st.write(i, None, Some(x), None);
-                        before.sp
-                    }
-                    _ => {
-                        st.write(i, None, None, Some(x));
-                        before.pv
-                    }
-                };
-                stats.writes.fetch_add(1, Ordering::Relaxed);
-                tracing::info!(target: "stictiond::audit", audit = "write", protocol = "opcua", peer = %peer, subject = %subject, user = %user, r#loop = %tag, var = %which, old, new = x, "OPC UA write accepted");
-                StatusCode::Good
-            });
-        }
+        b.insert(space);
     }
-    Ok(())
+}
+
+/// Every variable of loop `i` reads the state's current view of the loop.
+fn add_read_callbacks(inner: &SimpleNodeManagerImpl, ns: u16, state: &Arc<State>, i: usize) {
+    let tag = &state.loops()[i].tag;
+    type Getter = fn(&super::state::View) -> Variant;
+    let getters: [(&str, Getter); 12] = [
+        ("OP", |v| v.op.into()),
+        ("SP", |v| v.sp.into()),
+        ("PV", |v| v.pv.into()),
+        ("Command", |v| v.u.into()),
+        ("CompensationTerm", |v| v.fk.into()),
+        ("Quality", |v| Variant::StatusCode(status_of(v.quality))),
+        ("Method", |v| method_name_of(v.method).into()),
+        ("Enabled", |v| (v.enabled != 0).into()),
+        ("Heartbeat", |v| v.heartbeat.into()),
+        ("OpSeq", |v| v.op_seq.into()),
+        ("CommandSeq", |v| v.cmd_seq.into()),
+        ("CommandAge", |v| {
+            v.cmd_age_ms.map_or(-1.0, |a| a as f64).into()
+        }),
+    ];
+    for (name, get) in getters {
+        let st = Arc::clone(state);
+        inner.add_read_callback(
+            NodeId::new(ns, format!("{tag}.{name}")),
+            move |_range, _ts, _age| Ok(DataValue::new_now(get(&st.view(i, monotonic_ns())))),
+        );
+    }
+}
+
+/// OP, SP and PV of loop `i` take a number and write it to the state, audited.
+fn add_write_callbacks(
+    inner: &SimpleNodeManagerImpl,
+    ns: u16,
+    state: &Arc<State>,
+    stats: &Arc<OpcUaStats>,
+    i: usize,
+) {
+    let l = &state.loops()[i];
+    for name in ["OP", "SP", "PV"] {
+        let (st, stats) = (Arc::clone(state), Arc::clone(stats));
+        let which = name.to_string();
+        let tag = l.tag.clone();
+        inner.add_write_callback(NodeId::new(ns, format!("{}.{name}", l.tag)), move |value, range: &NumericRange| {
+            let (user, peer, subject) = who_of(&UserToken(current_user()));
+            let Some(x) = number(&value).filter(|_| matches!(range, NumericRange::None)) else {
+                stats.rejected.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!(target: "stictiond::audit", audit = "write_refused", protocol = "opcua", peer = %peer, subject = %subject, user = %user, r#loop = %tag, var = %which, reason = "not a number", "OPC UA write refused");
+                return StatusCode::BadTypeMismatch;
+            };
+            let before = st.view(i, monotonic_ns());
+            let old = match which.as_str() {
+                "OP" => {
+                    st.write(i, Some(x), None, None);
+                    before.op
+                }
+                "SP" => {
+                    st.write(i, None, Some(x), None);
+                    before.sp
+                }
+                _ => {
+                    st.write(i, None, None, Some(x));
+                    before.pv
+                }
+            };
+            stats.writes.fetch_add(1, Ordering::Relaxed);
+            tracing::info!(target: "stictiond::audit", audit = "write", protocol = "opcua", peer = %peer, subject = %subject, user = %user, r#loop = %tag, var = %which, old, new = x, "OPC UA write accepted");
+            StatusCode::Good
+        });
+    }
 }
 
 #[cfg(test)]
