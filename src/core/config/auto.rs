@@ -169,6 +169,12 @@ pub const AUTO_MAX_BACKOFF_S: f64 = 31_536_000.0;
 
 /// Checks `a`, naming keys under `prefix` (e.g. `loop[0].auto`).
 pub fn validate_auto(a: &AutoConfig, prefix: &str) -> Result<(), Invalid> {
+    validate_auto_assessment(a, prefix)?;
+    validate_auto_trial(a, prefix)
+}
+
+/// How the loop is assessed: the diagnosis window, how often, and how many confirmations.
+fn validate_auto_assessment(a: &AutoConfig, prefix: &str) -> Result<(), Invalid> {
     let key = |k: &str| format!("{prefix}.{k}");
     check(
         (AUTO_MIN_WINDOW..=AUTO_MAX_WINDOW).contains(&a.window),
@@ -224,6 +230,12 @@ pub fn validate_auto(a: &AutoConfig, prefix: &str) -> Result<(), Invalid> {
             )
         },
     )?;
+    Ok(())
+}
+
+/// How a trial runs and is judged: settling, evaluation, the acceptance limits and the back-off.
+fn validate_auto_trial(a: &AutoConfig, prefix: &str) -> Result<(), Invalid> {
+    let key = |k: &str| format!("{prefix}.{k}");
     check(
         a.settle_periods.is_finite() && (0.0..=100.0).contains(&a.settle_periods),
         &key("settle_periods"),

@@ -237,6 +237,16 @@ impl LoopConfig {
 
 impl Validate for DaemonConfig {
     fn validate(&self) -> Result<(), Invalid> {
+        self.validate_daemon()?;
+        self.validate_realtime_ipc_log()?;
+        self.validate_loops()?;
+        Ok(())
+    }
+}
+
+impl DaemonConfig {
+    /// `[daemon]`: tick period, stale limit, log intervals, phase.
+    fn validate_daemon(&self) -> Result<(), Invalid> {
         let d = &self.daemon;
         check(
             d.tick_period_ms.is_finite()
@@ -287,6 +297,11 @@ impl Validate for DaemonConfig {
                 )
             },
         )?;
+        Ok(())
+    }
+
+    /// `[realtime]`, `[ipc]` and `[log]`.
+    fn validate_realtime_ipc_log(&self) -> Result<(), Invalid> {
         if let Some(cpu) = self.realtime.cpu {
             check(cpu <= MAX_CPU, "realtime.cpu", || {
                 format!("must be between 0 and {MAX_CPU}, got {cpu}")
@@ -323,6 +338,11 @@ impl Validate for DaemonConfig {
                 )
             },
         )?;
+        Ok(())
+    }
+
+    /// `[[loop]]`: unique ids, sample time, span, compensator and auto mode of each.
+    fn validate_loops(&self) -> Result<(), Invalid> {
         check(!self.loops.is_empty(), "loop", || {
             "at least one [[loop]] is needed".into()
         })?;

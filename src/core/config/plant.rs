@@ -453,6 +453,17 @@ pub fn validate_root_path(
 
 impl Validate for SimConfig {
     fn validate(&self) -> Result<(), Invalid> {
+        self.validate_run_and_controller()?;
+        self.validate_valve_and_process()?;
+        self.validate_inputs_and_compensator()?;
+        self.validate_hil()?;
+        Ok(())
+    }
+}
+
+impl SimConfig {
+    /// `[run]` and `[controller]`.
+    fn validate_run_and_controller(&self) -> Result<(), Invalid> {
         let r = &self.run;
         check(
             (1..=MAX_SAMPLES).contains(&r.samples),
@@ -492,6 +503,12 @@ impl Validate for SimConfig {
                 )
             },
         )?;
+        Ok(())
+    }
+
+    /// `[valve]` and `[process]` (the dead time in whole samples of `run.sample_time`).
+    fn validate_valve_and_process(&self) -> Result<(), Invalid> {
+        let r = &self.run;
         let v = &self.valve;
         non_negative(v.s, "valve.s")?;
         non_negative(v.j, "valve.j")?;
@@ -526,6 +543,12 @@ impl Validate for SimConfig {
                 )
             },
         )?;
+        Ok(())
+    }
+
+    /// `[setpoint]`, `[disturbance]`, `[compensator]`, `[metrics]` (its window inside the run) and `[paper]`.
+    fn validate_inputs_and_compensator(&self) -> Result<(), Invalid> {
+        let r = &self.run;
         finite(self.setpoint.value, "setpoint.value")?;
         finite(self.setpoint.step, "setpoint.step")?;
         let dist = &self.disturbance;
@@ -566,6 +589,11 @@ impl Validate for SimConfig {
                 validate_method(&case.compensator, &format!("paper.case[{i}].compensator"))?;
             }
         }
+        Ok(())
+    }
+
+    /// `[hil]`.
+    fn validate_hil(&self) -> Result<(), Invalid> {
         let h = &self.hil;
         for (v, key) in [
             (h.tick_ms, "hil.tick_ms"),
