@@ -333,16 +333,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             tick_ms,
             out,
             stictiond,
-        } => {
-            let daemon = stictiond::demo::find_stictiond(stictiond.as_deref());
-            let report = stictiond::demo::run(config.as_deref(), tick_ms, out.as_deref(), &daemon)
-                .map_err(|e| match e {
-                    stictiond::demo::DemoError::Config(c) => Failure::from(c),
-                    other => fail(other),
-                })?;
-            print!("{report}");
-            Ok(())
-        }
+        } => demo(config, tick_ms, out, stictiond),
         Command::Completions { shell } => {
             stictiond::cli::write_completions(Cli::command(), shell, &mut std::io::stdout());
             Ok(())
@@ -427,58 +418,86 @@ fn run(cli: Cli) -> Result<(), Failure> {
             input,
             span_min,
             span_max,
-        } => {
-            if !(s.is_finite() && s >= 0.0) {
-                return Err(Failure {
-                    code: 2,
-                    message: format!("--s: must be >= 0, got {s}"),
-                });
-            }
-            if !(j.is_finite() && j >= 0.0) {
-                return Err(Failure {
-                    code: 2,
-                    message: format!("--j: must be >= 0, got {j}"),
-                });
-            }
-            if !span_min.is_finite() || !span_max.is_finite() || span_min >= span_max {
-                return Err(Failure {
-                    code: 2,
-                    message: "--span-max: must be greater than --span-min".into(),
-                });
-            }
-            let mut valve = Valve::new(
-                model.into(),
-                s,
-                j,
-                Span {
-                    min: span_min,
-                    max: span_max,
-                },
-            );
-            let stdout = std::io::stdout().lock();
-            let result = match input {
-                Some(path) => {
-                    let f = std::fs::File::open(&path)
-                        .map_err(|e| fail(format!("{}: {e}", path.display())))?;
-                    stictiond::replay::replay(
-                        f,
-                        &path.display().to_string(),
-                        stdout,
-                        &mut valve,
-                        column.as_deref(),
-                    )
-                }
-                None => stictiond::replay::replay(
-                    std::io::stdin().lock(),
-                    "stdin",
-                    stdout,
-                    &mut valve,
-                    column.as_deref(),
-                ),
-            };
-            result.map(|_| ()).map_err(fail)
-        }
+        } => valve(model, s, j, column, input, span_min, span_max),
     }
+}
+
+/// `plantsim demo`: the daemon and the plant as two processes, then the comparison table.
+fn demo(
+    config: Option<PathBuf>,
+    tick_ms: u64,
+    out: Option<PathBuf>,
+    stictiond: Option<PathBuf>,
+) -> Result<(), Failure> {
+    let daemon = stictiond::demo::find_stictiond(stictiond.as_deref());
+    let report = stictiond::demo::run(config.as_deref(), tick_ms, out.as_deref(), &daemon)
+        .map_err(|e| match e {
+            stictiond::demo::DemoError::Config(c) => Failure::from(c),
+            other => fail(other),
+        })?;
+    print!("{report}");
+    Ok(())
+}
+
+/// `plantsim valve`: one stiction model replayed over a column of commands (a file or stdin).
+fn valve(
+    model: ModelArg,
+    s: f64,
+    j: f64,
+    column: Option<String>,
+    input: Option<PathBuf>,
+    span_min: f64,
+    span_max: f64,
+) -> Result<(), Failure> {
+    if !(s.is_finite() && s >= 0.0) {
+        return Err(Failure {
+            code: 2,
+            message: format!("--s: must be >= 0, got {s}"),
+        });
+    }
+    if !(j.is_finite() && j >= 0.0) {
+        return Err(Failure {
+            code: 2,
+            message: format!("--j: must be >= 0, got {j}"),
+        });
+    }
+    if !span_min.is_finite() || !span_max.is_finite() || span_min >= span_max {
+        return Err(Failure {
+            code: 2,
+            message: "--span-max: must be greater than --span-min".into(),
+        });
+    }
+    let mut valve = Valve::new(
+        model.into(),
+        s,
+        j,
+        Span {
+            min: span_min,
+            max: span_max,
+        },
+    );
+    let stdout = std::io::stdout().lock();
+    let result = match input {
+        Some(path) => {
+            let f =
+                std::fs::File::open(&path).map_err(|e| fail(format!("{}: {e}", path.display())))?;
+            stictiond::replay::replay(
+                f,
+                &path.display().to_string(),
+                stdout,
+                &mut valve,
+                column.as_deref(),
+            )
+        }
+        None => stictiond::replay::replay(
+            std::io::stdin().lock(),
+            "stdin",
+            stdout,
+            &mut valve,
+            column.as_deref(),
+        ),
+    };
+    result.map(|_| ()).map_err(fail)
 }
 
 fn simulate(path: &std::path::Path, csv: Option<PathBuf>, format: Format) -> Result<(), Failure> {

@@ -147,43 +147,87 @@ pub struct Record {
 const SAMPLE_TIMES: [f64; 5] = [0.1, 0.5, 1.0, 2.0, 5.0];
 const LENGTHS: [usize; 4] = [1000, 2000, 4000, 8000];
 
+/// The process of a corpus loop: sample time h, integrating or not, gain K, time constant τ and
+/// dead time θ (whole samples).
+fn draw_process(r: &mut Rng) -> (f64, bool, f64, f64, f64) {
+    let h = SAMPLE_TIMES[(r.uniform() * 5.0) as usize % 5];
+    let integrating = r.chance(0.3);
+    let (k, tau, theta) = if integrating {
+        (
+            1.0 / (h * r.log_range(20.0, 2000.0)),
+            0.0,
+            h * r.log_range(1.0, 30.0).round(),
+        )
+    } else {
+        let tau = h * r.log_range(2.0, 200.0);
+        // Dead time in whole samples (the plant's delay line).
+        let theta = (tau * r.log_range(0.02, 1.0) / h).round().max(1.0) * h;
+        (r.log_range(0.3, 5.0), tau, theta)
+    };
+    (h, integrating, k, tau, theta)
+}
+
+/// The PI tuning (Kc, Ti): lambda tuning with closed-loop time constant `lambda`, then Kc
+/// detuned by a random factor in [0.8, 1.4].
+fn draw_tuning(
+    r: &mut Rng,
+    integrating: bool,
+    k: f64,
+    tau: f64,
+    theta: f64,
+    lambda: f64,
+) -> (f64, f64) {
+    let (kc, ti) = if integrating {
+        (1.0 / (k * (lambda + theta)), 4.0 * (lambda + theta))
+    } else {
+        (
+            tau / (k * (lambda + theta)),
+            tau.min(4.0 * (lambda + theta)),
+        )
+    };
+    (kc * r.log_range(0.8, 1.4), ti)
+}
+
+/// The valve: sticky or not, its model, S and J.
+fn draw_valve(r: &mut Rng) -> (bool, ModelKind, f64, f64) {
+    let sticky = r.chance(0.55);
+    let valve = if sticky {
+        [ModelKind::Choudhury, ModelKind::Kano, ModelKind::He][(r.uniform() * 3.0) as usize % 3]
+    } else {
+        ModelKind::Linear
+    };
+    let s = if sticky { r.range(0.3, 10.0) } else { 0.0 };
+    let j = s * r.uniform();
+    (sticky, valve, s, j)
+}
+
+/// The set-point step (relative to the PV scale) and the load step (% OP), each with the sample
+/// it comes at inside the recorded part (after `warmup`).
+fn draw_steps(r: &mut Rng, warmup: usize, samples: usize) -> (f64, u64, f64, u64) {
+    let sp_step = if r.chance(0.2) {
+        r.range(-1.0, 1.0)
+    } else {
+        0.0
+    };
+    let sp_at = warmup as u64 + (r.uniform() * samples as f64) as u64;
+    let load = if r.chance(0.2) {
+        r.range(1.0, 8.0) * if r.chance(0.5) { 1.0 } else { -1.0 }
+    } else {
+        0.0
+    };
+    let load_at = warmup as u64 + (r.uniform() * samples as f64) as u64;
+    (sp_step, sp_at, load, load_at)
+}
+
 impl LoopSpec {
     /// Draws loop `index` of the corpus with seed `seed` (see the module documentation).
     pub fn draw(seed: u64, index: u64) -> LoopSpec {
         let mut r = Rng::new(seed.wrapping_mul(0x1000_0000_01B3) ^ index.wrapping_mul(0x9E37));
-        let h = SAMPLE_TIMES[(r.uniform() * 5.0) as usize % 5];
-        let integrating = r.chance(0.3);
-        let (k, tau, theta) = if integrating {
-            (
-                1.0 / (h * r.log_range(20.0, 2000.0)),
-                0.0,
-                h * r.log_range(1.0, 30.0).round(),
-            )
-        } else {
-            let tau = h * r.log_range(2.0, 200.0);
-            // Dead time in whole samples (the plant's delay line).
-            let theta = (tau * r.log_range(0.02, 1.0) / h).round().max(1.0) * h;
-            (r.log_range(0.3, 5.0), tau, theta)
-        };
+        let (h, integrating, k, tau, theta) = draw_process(&mut r);
         let lambda_ratio = r.log_range(0.1, 5.0);
         let lambda = theta * lambda_ratio;
-        let (mut kc, ti) = if integrating {
-            (1.0 / (k * (lambda + theta)), 4.0 * (lambda + theta))
-        } else {
-            (
-                tau / (k * (lambda + theta)),
-                tau.min(4.0 * (lambda + theta)),
-            )
-        };
-        kc *= r.log_range(0.8, 1.4);
-        let sticky = r.chance(0.55);
-        let valve = if sticky {
-            [ModelKind::Choudhury, ModelKind::Kano, ModelKind::He][(r.uniform() * 3.0) as usize % 3]
-        } else {
-            ModelKind::Linear
-        };
-        let s = if sticky { r.range(0.3, 10.0) } else { 0.0 };
-        let j = s * r.uniform();
+        let (kc, ti) = draw_tuning(&mut r, integrating, k, tau, theta, lambda);
+        let (sticky, valve, s, j) = draw_valve(&mut r);
         let noise_rel = if r.chance(0.15) {
             0.0
         } else {
@@ -200,18 +244,7 @@ impl LoopSpec {
         let dist_period = h * r.log_range(8.0, samples as f64 / 4.0);
         let warmup = (5.0 * (tau + theta) / h).clamp(300.0, 20_000.0) as usize;
         let total = (warmup + samples) as u64;
-        let sp_step = if r.chance(0.2) {
-            r.range(-1.0, 1.0)
-        } else {
-            0.0
-        };
-        let sp_at = warmup as u64 + (r.uniform() * samples as f64) as u64;
-        let load = if r.chance(0.2) {
-            r.range(1.0, 8.0) * if r.chance(0.5) { 1.0 } else { -1.0 }
-        } else {
-            0.0
-        };
-        let load_at = warmup as u64 + (r.uniform() * samples as f64) as u64;
+        let (sp_step, sp_at, load, load_at) = draw_steps(&mut r, warmup, samples);
         // PV scale of a 2 % OP move: K·2 (self-regulating), K·2·(λ+θ) (integrating).
         let scale = if integrating {
             2.0 * k * (lambda + theta)
@@ -239,11 +272,7 @@ impl LoopSpec {
                 span_max: 100.0,
             },
             process: ProcessConfig {
-                kind: if integrating {
-                    ProcessKind::Integrating
-                } else {
-                    ProcessKind::Fopdt
-                },
+                kind: [ProcessKind::Fopdt, ProcessKind::Integrating][integrating as usize],
                 gain: k,
                 time_constant: tau,
                 dead_time: theta,

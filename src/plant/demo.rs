@@ -3,11 +3,11 @@
 //! case), then a comparison table.
 
 use crate::analysis::Metrics;
-use crate::config::{self, ConfigError, HilMode, SimConfig};
+use crate::config::{self, ConfigError, HilMode, PaperCase, SimConfig};
 use crate::paper::table1;
 use crate::sim::{simulate, Columns};
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use thiserror::Error;
@@ -93,16 +93,7 @@ pub fn run(
     out: Option<&Path>,
     stictiond: &Path,
 ) -> Result<String, DemoError> {
-    let (mut cfg, text): (SimConfig, String) = match config_path {
-        Some(p) => (
-            config::load(p)?,
-            std::fs::read_to_string(p).map_err(run_err)?,
-        ),
-        None => (
-            config::parse(PAPER_TOML, "built-in config/paper.toml")?,
-            PAPER_TOML.to_string(),
-        ),
-    };
+    let (mut cfg, text) = load_experiment(config_path)?;
     let cases = cfg.paper.clone().map(|p| p.cases).unwrap_or_default();
     if cases.is_empty() {
         return Err(DemoError::Run(
@@ -119,24 +110,64 @@ pub fn run(
     cfg.hil.tick_ms = tick_ms;
     cfg.hil.loops = cases.len() as u32;
     cfg.hil.prefix = Some(prefix.clone());
+    let (daemon_toml, plant_toml) = write_configs(&cfg, &text, &dir, tick_ms, &prefix)?;
 
+    let started = Instant::now();
+    let mut daemon = start_daemon(stictiond, &daemon_toml, &cfg, &prefix)?;
+    let csv = dir.join("run.csv");
+    run_plant(&plant_toml, &csv)?;
+    stop_daemon(&mut daemon)?;
+    let elapsed = started.elapsed().as_secs_f64();
+    crate::ipc::remove_prefix_files(&prefix);
+    compare(&cfg, &cases, &csv, &dir, tick_ms, elapsed)
+}
+
+/// The experiment at `config_path` (or the built-in one) and its text.
+fn load_experiment(config_path: Option<&Path>) -> Result<(SimConfig, String), DemoError> {
+    Ok(match config_path {
+        Some(p) => (
+            config::load(p)?,
+            std::fs::read_to_string(p).map_err(run_err)?,
+        ),
+        None => (
+            config::parse(PAPER_TOML, "built-in config/paper.toml")?,
+            PAPER_TOML.to_string(),
+        ),
+    })
+}
+
+/// Writes the daemon's and the plant's configuration into `dir`; returns their paths.
+fn write_configs(
+    cfg: &SimConfig,
+    text: &str,
+    dir: &Path,
+    tick_ms: u64,
+    prefix: &str,
+) -> Result<(PathBuf, PathBuf), DemoError> {
     let daemon_toml = dir.join("stictiond.toml");
-    std::fs::write(&daemon_toml, daemon_config_for(&cfg, tick_ms, &prefix)).map_err(run_err)?;
+    std::fs::write(&daemon_toml, daemon_config_for(cfg, tick_ms, prefix)).map_err(run_err)?;
     // The plant config: the experiment with its [hil] section replaced.
-    let mut plant_doc: toml::Table = toml::from_str(&text).map_err(run_err)?;
+    let mut plant_doc: toml::Table = toml::from_str(text).map_err(run_err)?;
     plant_doc.insert(
         "hil".into(),
         toml::Value::try_from(&cfg.hil).map_err(run_err)?,
     );
     let plant_toml = dir.join("plantsim.toml");
     std::fs::write(&plant_toml, toml::to_string(&plant_doc).map_err(run_err)?).map_err(run_err)?;
+    Ok((daemon_toml, plant_toml))
+}
 
-    let plantsim = std::env::current_exe().map_err(run_err)?;
-    let started = Instant::now();
+/// Starts `stictiond run` and waits until it answers status: ports open, first tick done.
+fn start_daemon(
+    stictiond: &Path,
+    daemon_toml: &Path,
+    cfg: &SimConfig,
+    prefix: &str,
+) -> Result<Reaped, DemoError> {
     let mut daemon = Reaped(Some(
         Command::new(stictiond)
             .args(["run", "--config"])
-            .arg(&daemon_toml)
+            .arg(daemon_toml)
             .stdin(Stdio::null())
             .spawn()
             .map_err(|e| {
@@ -146,8 +177,7 @@ pub fn run(
                 ))
             })?,
     ));
-    // Wait until the daemon answers status: ports open, first tick done.
-    let channel = crate::ipc::Channel::new(&cfg.hil.namespace, Some(&prefix)).map_err(run_err)?;
+    let channel = crate::ipc::Channel::new(&cfg.hil.namespace, Some(prefix)).map_err(run_err)?;
     let up_by = Instant::now() + Duration::from_secs(20);
     loop {
         if let Some(child) = &mut daemon.0 {
@@ -164,22 +194,25 @@ pub fn run(
             "",
             Duration::from_millis(500),
         ) {
-            Ok(_) => break,
+            Ok(_) => return Ok(daemon),
             Err(e) if Instant::now() >= up_by => {
                 return Err(run_err(format!("daemon did not come up: {e}")))
             }
             Err(_) => {}
         }
     }
-    let csv = dir.join("run.csv");
-    // The plant is a second process too: `plantsim run` (this executable).
+}
+
+/// Runs the plant, a second process too: `plantsim run` (this executable), recording to `csv`.
+fn run_plant(plant_toml: &Path, csv: &Path) -> Result<(), DemoError> {
+    let plantsim = std::env::current_exe().map_err(run_err)?;
     let plant = Command::new(&plantsim)
         // Warnings only: its info lines would land in the middle of the report.
         .env("RUST_LOG", "warn")
         .args(["run", "--config"])
-        .arg(&plant_toml)
+        .arg(plant_toml)
         .arg("--csv")
-        .arg(&csv)
+        .arg(csv)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .status()
@@ -187,7 +220,11 @@ pub fn run(
     if !plant.success() {
         return Err(DemoError::Run(format!("the plant process failed: {plant}")));
     }
-    // Stop the daemon cleanly (SIGTERM → final bypass command, exit 0).
+    Ok(())
+}
+
+/// Stops the daemon cleanly (SIGTERM → final bypass command, exit 0).
+fn stop_daemon(daemon: &mut Reaped) -> Result<(), DemoError> {
     if let Some(child) = &mut daemon.0 {
         // SAFETY: kill(2) on our own child's pid.
         unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
@@ -199,9 +236,19 @@ pub fn run(
             )));
         }
     }
-    let elapsed = started.elapsed().as_secs_f64();
-    crate::ipc::remove_prefix_files(&prefix);
+    Ok(())
+}
 
+/// The comparison table (HIL against the offline simulation and the paper, one row per case)
+/// and the run report of the recorded CSVs.
+fn compare(
+    cfg: &SimConfig,
+    cases: &[PaperCase],
+    csv: &Path,
+    dir: &Path,
+    tick_ms: u64,
+    elapsed: f64,
+) -> Result<String, DemoError> {
     let mut report = String::new();
     let _ = writeln!(
         report,
@@ -230,39 +277,9 @@ pub fn run(
     let mut analysed = Vec::with_capacity(cases.len());
     for (i, case) in cases.iter().enumerate() {
         let id = cfg.run.loop_id + i as u32;
-        let path = crate::csv_path_for(&csv, id, cases.len() as u32);
-        let mut run = crate::report::read_run_csv(&path).map_err(run_err)?;
-        let hil = metrics_of_run(&run, &cfg)?;
-        let mut offline_cfg = cfg.clone();
-        offline_cfg.compensator = case.compensator.clone();
-        run.name = format!("HIL {}", case.label);
-        let params = crate::report::RunParams::from_config(
-            &format!("case {:?} of the demo", case.label),
-            &offline_cfg,
-        );
-        analysed.push(crate::report::AnalysedRun::new(
-            run,
-            Some(params),
-            &crate::report::RunOptions::default(),
-        ));
-        let offline =
-            Columns::from_samples(&simulate(&offline_cfg).map_err(run_err)?).metrics(&offline_cfg);
-        let _ = writeln!(
-            report,
-            "{:<18} {:>9.3} {:>9.3} {:>9.3} {:>8} {:>9.1} {:>8} | {:>9.3} {:>10.1} | {:>9.4}",
-            case.label,
-            hil.pv_amplitude,
-            hil.mv_amplitude,
-            hil.op_amplitude,
-            hil.pv_period_s
-                .map(|p| format!("{p:.1}"))
-                .unwrap_or_else(|| "-".into()),
-            hil.valve_travel,
-            hil.valve_reversals,
-            offline.pv_amplitude,
-            offline.valve_travel,
-            table1(case.paper_row).pv
-        );
+        let path = crate::csv_path_for(csv, id, cases.len() as u32);
+        let run = crate::report::read_run_csv(&path).map_err(run_err)?;
+        analysed.push(compare_case(cfg, case, run, &mut report)?);
     }
     let report_dir = dir.join("report");
     let written = crate::report::write_run_report(&analysed, &report_dir).map_err(run_err)?;
@@ -277,6 +294,45 @@ pub fn run(
         written.html.display()
     );
     Ok(report)
+}
+
+/// One case's row of the table: the recorded `run` against the offline simulation of the case;
+/// returns the run analysed for the report.
+fn compare_case(
+    cfg: &SimConfig,
+    case: &PaperCase,
+    mut run: crate::report::Run,
+    report: &mut String,
+) -> Result<crate::report::AnalysedRun, DemoError> {
+    let hil = metrics_of_run(&run, cfg)?;
+    let mut offline_cfg = cfg.clone();
+    offline_cfg.compensator = case.compensator.clone();
+    run.name = format!("HIL {}", case.label);
+    let params = crate::report::RunParams::from_config(
+        &format!("case {:?} of the demo", case.label),
+        &offline_cfg,
+    );
+    let analysed =
+        crate::report::AnalysedRun::new(run, Some(params), &crate::report::RunOptions::default());
+    let offline =
+        Columns::from_samples(&simulate(&offline_cfg).map_err(run_err)?).metrics(&offline_cfg);
+    let _ = writeln!(
+        report,
+        "{:<18} {:>9.3} {:>9.3} {:>9.3} {:>8} {:>9.1} {:>8} | {:>9.3} {:>10.1} | {:>9.4}",
+        case.label,
+        hil.pv_amplitude,
+        hil.mv_amplitude,
+        hil.op_amplitude,
+        hil.pv_period_s
+            .map(|p| format!("{p:.1}"))
+            .unwrap_or_else(|| "-".into()),
+        hil.valve_travel,
+        hil.valve_reversals,
+        offline.pv_amplitude,
+        offline.valve_travel,
+        table1(case.paper_row).pv
+    );
+    Ok(analysed)
 }
 
 /// The metrics of a recorded HIL run (read with the report's reader) over `cfg`'s window.

@@ -236,31 +236,8 @@ pub(super) fn run_report(sections: &[RunSection], comparison: Option<&Figure>) -
     s
 }
 
-/// The page of `plantsim paper --report`.
-pub(super) fn paper_report(
-    cfg: &SimConfig,
-    config_origin: &str,
-    config_text: &str,
-    report: &PaperReport,
-    sections: &[RunSection],
-    comparisons: &[Figure],
-) -> String {
-    let mut s = head("stictiond: replication of the seed paper");
-    s.push_str("<h1>Replication: “A simple method for compensating stiction nonlinearity in oscillating control loops”</h1>\n");
-    let h = cfg.run.sample_time;
-    let _ = writeln!(
-        s,
-        "<p>Closed loop of the paper: {}; {}; sample time h = {} s; {} samples; compensation switched on at \
-         sample {} (t = {} s). Configuration: <code>{}</code> (below). Drawn by <code>plantsim paper --report</code> {}.</p>",
-        esc(&super::describe_valve(cfg)),
-        esc(&super::describe_loop(cfg)),
-        num(h),
-        cfg.run.samples,
-        cfg.run.switch_on_sample,
-        num(cfg.run.switch_on_sample as f64 * h),
-        esc(config_origin),
-        esc(env!("CARGO_PKG_VERSION"))
-    );
+/// Table 1 of the paper, ours beside the paper's, each case linked to its section.
+fn table1(s: &mut String, report: &PaperReport, sections: &[RunSection]) {
     s.push_str("<h2>Table 1: ours beside the paper’s</h2>\n<table>\n");
     s.push_str(
         "<tr><th class=\"l\" rowspan=\"2\">case</th><th class=\"l\" rowspan=\"2\">compensator</th>\
@@ -317,6 +294,34 @@ pub(super) fn paper_report(
         );
     }
     s.push_str("</table>\n");
+}
+
+/// The page of `plantsim paper --report`.
+pub(super) fn paper_report(
+    cfg: &SimConfig,
+    config_origin: &str,
+    config_text: &str,
+    report: &PaperReport,
+    sections: &[RunSection],
+    comparisons: &[Figure],
+) -> String {
+    let mut s = head("stictiond: replication of the seed paper");
+    s.push_str("<h1>Replication: “A simple method for compensating stiction nonlinearity in oscillating control loops”</h1>\n");
+    let h = cfg.run.sample_time;
+    let _ = writeln!(
+        s,
+        "<p>Closed loop of the paper: {}; {}; sample time h = {} s; {} samples; compensation switched on at \
+         sample {} (t = {} s). Configuration: <code>{}</code> (below). Drawn by <code>plantsim paper --report</code> {}.</p>",
+        esc(&super::describe_valve(cfg)),
+        esc(&super::describe_loop(cfg)),
+        num(h),
+        cfg.run.samples,
+        cfg.run.switch_on_sample,
+        num(cfg.run.switch_on_sample as f64 * h),
+        esc(config_origin),
+        esc(env!("CARGO_PKG_VERSION"))
+    );
+    table1(&mut s, report, sections);
     s.push_str(METRICS_NOTE);
     s.push_str("<p>The paper reports only OP, MV and PV amplitudes, ISE and IAE; period, valve travel and reversals are ours, \
                 because a compensator that lowers the error by wearing the valve out is not a win.</p>\n");
