@@ -112,10 +112,12 @@ pub fn run(
     cfg.hil.prefix = Some(prefix.clone());
     let (daemon_toml, plant_toml) = write_configs(&cfg, &text, &dir, tick_ms, &prefix)?;
 
+    // Before the daemon starts: a failure here must not leave a daemon to kill.
+    let plantsim = std::env::current_exe().map_err(run_err)?;
     let started = Instant::now();
     let mut daemon = start_daemon(stictiond, &daemon_toml, &cfg, &prefix)?;
     let csv = dir.join("run.csv");
-    run_plant(&plant_toml, &csv)?;
+    run_plant(&plantsim, &plant_toml, &csv)?;
     stop_daemon(&mut daemon)?;
     let elapsed = started.elapsed().as_secs_f64();
     crate::ipc::remove_prefix_files(&prefix);
@@ -203,10 +205,10 @@ fn start_daemon(
     }
 }
 
-/// Runs the plant, a second process too: `plantsim run` (this executable), recording to `csv`.
-fn run_plant(plant_toml: &Path, csv: &Path) -> Result<(), DemoError> {
-    let plantsim = std::env::current_exe().map_err(run_err)?;
-    let plant = Command::new(&plantsim)
+/// Runs the plant, a second process too: `plantsim run` (`plantsim`, this executable), recording
+/// to `csv`.
+fn run_plant(plantsim: &Path, plant_toml: &Path, csv: &Path) -> Result<(), DemoError> {
+    let plant = Command::new(plantsim)
         // Warnings only: its info lines would land in the middle of the report.
         .env("RUST_LOG", "warn")
         .args(["run", "--config"])
