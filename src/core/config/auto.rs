@@ -23,10 +23,7 @@ pub enum AutoApply {
 impl AutoApply {
     /// Name as in configuration.
     pub fn name(self) -> &'static str {
-        match self {
-            AutoApply::Knocker => "knocker",
-            AutoApply::Sinusoid => "sinusoid",
-        }
+        crate::names::serde_name(&self)
     }
 }
 
@@ -172,6 +169,12 @@ pub const AUTO_MAX_BACKOFF_S: f64 = 31_536_000.0;
 
 /// Checks `a`, naming keys under `prefix` (e.g. `loop[0].auto`).
 pub fn validate_auto(a: &AutoConfig, prefix: &str) -> Result<(), Invalid> {
+    validate_auto_assessment(a, prefix)?;
+    validate_auto_trial(a, prefix)
+}
+
+/// How the loop is assessed: the diagnosis window, how often, and how many confirmations.
+fn validate_auto_assessment(a: &AutoConfig, prefix: &str) -> Result<(), Invalid> {
     let key = |k: &str| format!("{prefix}.{k}");
     check(
         (AUTO_MIN_WINDOW..=AUTO_MAX_WINDOW).contains(&a.window),
@@ -227,6 +230,12 @@ pub fn validate_auto(a: &AutoConfig, prefix: &str) -> Result<(), Invalid> {
             )
         },
     )?;
+    Ok(())
+}
+
+/// How a trial runs and is judged: settling, evaluation, the acceptance limits and the back-off.
+fn validate_auto_trial(a: &AutoConfig, prefix: &str) -> Result<(), Invalid> {
+    let key = |k: &str| format!("{prefix}.{k}");
     check(
         a.settle_periods.is_finite() && (0.0..=100.0).contains(&a.settle_periods),
         &key("settle_periods"),
