@@ -375,9 +375,9 @@ fn auto_mode_compensates_the_kano_loop_of_issue_15() {
 }
 
 #[test]
-#[ignore = "fails with the new oscillation detection too: the noisy ~480 s cycle is judged not \
-            oscillating (too few periods / buried in noise) in every window up to 10 000 samples, so \
-            it is never confirmed; docs/auto.md"]
+#[ignore = "fails: with the multi-peak gate (round 2) the noisy ~480 s cycle is confirmed once and \
+            one trial runs, but it is rejected (PV amplitude 0.617 -> 0.555, -10 %, travel 0.28 -> \
+            0.32 %/sample) and later windows say too few periods; docs/auto.md"]
 fn auto_mode_compensates_the_noisy_choudhury_loop_of_issue_15() {
     // issue 15: Choudhury S = 3, J = 1 on K = 2, τ = 60 s, θ = 8 s, PI 0.8 / 60 s, noise 0.3,
     // T ≈ 350 s.

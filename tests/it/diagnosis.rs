@@ -252,7 +252,7 @@ fn apparent_stiction_tracks_s_in_a_flow_loop() {
 }
 
 #[test]
-#[ignore = "fails with the learned design (frozen model 4743ea7): integrating loop with an 80 s sine is inconclusive; docs/diagnosis.md"]
+#[ignore = "fails with the learned design (round-1 model 4743ea7: P = 0.45; round-2 model: P = 0.36, still above 0.3): integrating loop with an 80 s sine is inconclusive; docs/diagnosis.md"]
 fn external_sinusoid_with_linear_valve_is_not_stiction() {
     for (i, (l, lt)) in [
         (PAPER, LoopType::SelfRegulating),
@@ -740,8 +740,8 @@ fn sticky_loops_of_every_kind_are_stiction() {
     assert!(failed.is_empty(), "{failed:#?}");
 }
 
-/// Noise σ up to half the cycle's amplitude (measured on the noise-free run): one of the four
-/// cases passes with the frozen model; the other three are in
+/// Noise σ up to half the cycle's amplitude (measured on the noise-free run): two of the four
+/// cases pass with the round-2 model (one with the round-1 model); the other two are in
 /// `known_failures_of_the_frozen_model`.
 fn noisy(base: L15, frac: f64, seed: u64) -> Diagnosis {
     let clean = L15 { noise: 0.0, ..base };
@@ -760,15 +760,25 @@ fn noisy(base: L15, frac: f64, seed: u64) -> Diagnosis {
     )
 }
 
+/// Found since round 2 (multi-peak gate, retrained model; was inconclusive, P = 0.65, with the
+/// round-1 model): the T ≈ 350 s loop with noise at half the cycle's amplitude.
+#[test]
+fn noisy_stiction_cycles_that_the_round_2_model_finds() {
+    let d = noisy(SLOW_CHOUDHURY, 0.5, 1533);
+    assert_eq!(d.verdict, Verdict::Stiction, "{}", show(&d));
+}
+
 #[test]
 fn noisy_stiction_cycle_at_a_quarter_of_the_amplitude_is_stiction() {
     let d = noisy(SLOW_CHOUDHURY, 0.25, 1532);
     assert_eq!(d.verdict, Verdict::Stiction, "{}", show(&d));
 }
 
-/// Simulated stiction cases the frozen model (4743ea7) gets wrong, kept out of the passing suite
-/// and listed in docs/diagnosis.md; `cargo test --release --test diagnosis -- --ignored` runs
-/// them (they fail).
+/// Simulated stiction cases the frozen model gets wrong, kept out of the passing suite and listed
+/// in docs/diagnosis.md; `cargo test --release --test it -- --ignored known_failures` runs them
+/// (they fail). Round 2 (multi-peak gate, retrained model): the T ≈ 350 s loop at noise 0.5 × its
+/// amplitude now passes and moved to `noisy_stiction_cycles_that_the_round_2_model_finds`; the
+/// Kano loop with J = 0 and a load step moved here (P = 0.62).
 #[test]
 #[ignore = "known failures of the frozen model, docs/diagnosis.md"]
 fn known_failures_of_the_frozen_model() {
@@ -797,10 +807,6 @@ fn known_failures_of_the_frozen_model() {
             noisy(ISSUE, 0.25, 1530),
         ),
         ("issue loop, noise 0.5 x amplitude", noisy(ISSUE, 0.5, 1531)),
-        (
-            "T = 350 s loop, noise 0.5 x amplitude",
-            noisy(SLOW_CHOUDHURY, 0.5, 1533),
-        ),
     ];
     let failed: Vec<String> = cases
         .iter()
