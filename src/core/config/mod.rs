@@ -89,18 +89,23 @@ pub fn parse<T: DeserializeOwned + Validate>(text: &str, origin: &str) -> Result
             path: origin.to_string(),
         });
     }
-    let de = toml::Deserializer::new(text);
+    // TOML syntax first (the whole document), then the types, with serde's path to the bad value.
+    let de = toml::Deserializer::parse(text).map_err(|e| {
+        let at = e.span().map_or(text.len(), |s| s.start);
+        ConfigError::Parse {
+            path: origin.to_string(),
+            line: line_of(text, at),
+            key: error_key(".", ""),
+            reason: syntax_reason(text, at, &one_line(e.message())),
+        }
+    })?;
     let cfg: T = serde_path_to_error::deserialize(de).map_err(|e| {
         let path = e.path().to_string();
         let inner = e.into_inner();
-        let line = inner
-            .span()
-            .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1)
-            .unwrap_or(0);
         let reason = one_line(inner.message());
         ConfigError::Parse {
             path: origin.to_string(),
-            line,
+            line: inner.span().map_or(0, |s| line_of(text, s.start)),
             key: error_key(&path, &reason),
             reason,
         }
@@ -112,6 +117,48 @@ pub fn parse<T: DeserializeOwned + Validate>(text: &str, origin: &str) -> Result
             reason,
         })?;
     Ok(cfg)
+}
+
+/// The 1-based line of byte offset `at` in `text`.
+fn line_of(text: &str, at: usize) -> usize {
+    text.as_bytes()[..at.min(text.len())]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count()
+        + 1
+}
+
+/// The reason of a TOML syntax error at byte `at`: what the offending line is, the line itself
+/// (control characters escaped, at most 60 characters), the column and toml's `message`, e.g.
+/// ``invalid table header `[valve` (column 7): unclosed table, expected `]` ``.
+fn syntax_reason(text: &str, at: usize, message: &str) -> String {
+    let mut at = at.min(text.len());
+    while !text.is_char_boundary(at) {
+        at -= 1;
+    }
+    let start = text[..at].rfind('\n').map_or(0, |i| i + 1);
+    let end = text[at..].find('\n').map_or(text.len(), |i| at + i);
+    let column = text[start..at].chars().count() + 1;
+    let line = text[start..end].trim();
+    let what = if line.starts_with("[[") {
+        "invalid array-of-tables header"
+    } else if line.starts_with('[') {
+        "invalid table header"
+    } else {
+        "invalid TOML"
+    };
+    let mut shown = String::new();
+    for c in line.chars().take(60) {
+        if c.is_control() {
+            shown.extend(c.escape_debug());
+        } else {
+            shown.push(c);
+        }
+    }
+    if line.chars().nth(60).is_some() {
+        shown.push('…');
+    }
+    format!("{what} `{shown}` (column {column}): {message}")
 }
 
 /// Joins a possibly multi-line parser message into one line (`"a\nb"` → `"a; b"`).
@@ -188,6 +235,49 @@ mod tests {
             "invalid table header; expected `.`, `]`"
         );
         assert_eq!(one_line("  plain  "), "plain");
+    }
+
+    #[test]
+    fn syntax_errors_show_the_line_and_column() {
+        let text = "[run]\nsamples = 1\n[valve\ns = 5.0\n";
+        let r = syntax_reason(text, text.find("[valve").unwrap() + 6, "unclosed table");
+        assert_eq!(
+            r,
+            "invalid table header `[valve` (column 7): unclosed table"
+        );
+        let r = syntax_reason("a = 1\na = 2", 6, "duplicate key");
+        assert_eq!(r, "invalid TOML `a = 2` (column 1): duplicate key");
+        let r = syntax_reason("[[loop]\n", 7, "m");
+        assert!(
+            r.starts_with("invalid array-of-tables header `[[loop]` (column 8)"),
+            "{r}"
+        );
+        // At the end of the text, in a long line with a control character and a multi-byte one.
+        let long = format!("k = \"\u{7}{}é", "x".repeat(70));
+        let r = syntax_reason(&long, long.len(), "unclosed");
+        assert!(r.starts_with("invalid TOML `k = \"\\u{7}xxx"), "{r}");
+        assert!(r.ends_with("x…` (column 78): unclosed"), "{r}");
+        assert_eq!(r.lines().count(), 1);
+    }
+
+    #[test]
+    fn toml_syntax_and_type_errors_name_line_key_and_reason() {
+        let e = parse::<DaemonConfig>("[[loop]]\nid = 1\nid = 2\n", "d.toml").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "d.toml:3: (top level): invalid TOML `id = 2` (column 1): duplicate key"
+        );
+        let e = parse::<DaemonConfig>("[daemon\n[[loop]]\nid = 1\n", "d.toml").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "d.toml:1: (top level): invalid table header `[daemon` (column 8): \
+             unclosed table, expected `]`"
+        );
+        let e = parse::<DaemonConfig>("[[loop]]\nid = \"one\"\n", "d.toml").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "d.toml:2: loop[0].id: invalid type: string \"one\", expected u32"
+        );
     }
 
     #[test]
