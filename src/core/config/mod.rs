@@ -281,6 +281,19 @@ mod tests {
     }
 
     #[test]
+    fn toml_1_1_inline_tables_may_span_lines() {
+        let text = "[[loop]]\nid = 1\ncompensator = {\n  method = \"knocker\",\n  \
+                    amplitude = 2.5, pulse_width = 2, pulse_interval = 5,\n}\n";
+        let cfg = parse::<DaemonConfig>(text, "d.toml").unwrap();
+        let one_line = "[[loop]]\nid = 1\ncompensator = { method = \"knocker\", \
+                        amplitude = 2.5, pulse_width = 2, pulse_interval = 5 }\n";
+        assert_eq!(
+            cfg.loops[0].compensator,
+            parse::<DaemonConfig>(one_line, "d.toml").unwrap().loops[0].compensator
+        );
+    }
+
+    #[test]
     fn unknown_field_inside_a_table_names_the_field() {
         let r = "unknown field `width`, expected one of `amplitude`";
         assert_eq!(error_key("compensator", r), "compensator.width");
