@@ -182,7 +182,8 @@ fn empty_file_is_an_error() {
 
 #[test]
 fn toml_syntax_error_is_one_line() {
-    // toml's own message for this is two lines ("invalid table header\nexpected `.`, `]`").
+    // Our config error is one line: the file, the line, what the line is (here a table header)
+    // and toml's reason ("unclosed table, expected `]`").
     let text = edit(&paper_toml(), "[valve]", "[valve");
     assert_config_error("simulate", &text, &["invalid table header", "expected"]);
 }
