@@ -163,7 +163,7 @@ enum Command {
     /// (index % 5 == 4), write the model file. Without: score the committed model on the loops.
     ///
     /// Examples:
-    ///   plantsim corpus --train src/diagnosis/model.json         # the committed model
+    ///   plantsim corpus --train src/core/diagnosis/model.json    # the committed model
     ///   plantsim corpus --seed 7 --loops 2000                    # a fresh corpus, frozen model
     #[command(verbatim_doc_comment)]
     Corpus {

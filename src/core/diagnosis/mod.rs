@@ -663,7 +663,8 @@ pub fn diagnose_with(
 
 /// The diagnosis of one (possibly decimated) series. `known`: the detection of this very series
 /// (learned design), already run by [`diagnose_with`] with its detrended error in `ws.e`; it is
-/// then not run again.
+/// then not run again. Phases: screen the input, detect the oscillation, compute the indices,
+/// then the learned or the voted verdict.
 #[allow(clippy::too_many_arguments)]
 fn diagnose_series(
     sp: &[f64],
@@ -676,25 +677,51 @@ fn diagnose_series(
     known: Option<Detection>,
 ) -> Diagnosis {
     let n = sp.len().min(pv.len()).min(op.len());
-    let learned = cfg.design == Design::Learned;
-    let empty_osc = OscillationReport {
-        regularity: None,
-        oscillating: false,
-        period_s: None,
-        pv: None,
-        op: None,
-        hagglund: None,
-        detection: None,
+    let mut d = empty_diagnosis(n, h, cfg.loop_type, decimation);
+    if let Some(reason) = screen(n, sp, pv, op) {
+        d.reason = reason;
+        return d;
+    }
+    let Some(period) = oscillation_of(&mut d, sp, pv, op, h, cfg, ws, known) else {
+        d.verdict = Verdict::NoStiction;
+        d.reason = Reason::NoOscillation;
+        return d;
     };
-    let mut d = Diagnosis {
+    let learned = cfg.design == Design::Learned;
+    shape_indices(&mut d, n, period, cfg, ws);
+    nonlinearity_indices(&mut d, n, period, learned, ws);
+    let integrating = cfg.loop_type == LoopType::Integrating;
+    d.apparent_stiction = ellipse::apparent_stiction(&ws.op[..n], &ws.pv[..n], period, integrating);
+    if learned {
+        learned_verdict(&mut d, n, period, cfg, ws);
+    } else {
+        voted_verdict(&mut d, cfg);
+    }
+    if d.verdict == Verdict::Stiction {
+        d.recommendation = recommend(&d);
+    }
+    d
+}
+
+/// A diagnosis with nothing found yet: inconclusive, reason [`Reason::TooShort`].
+fn empty_diagnosis(n: usize, h: f64, loop_type: LoopType, decimation: usize) -> Diagnosis {
+    Diagnosis {
         samples: n,
         sample_time: h,
-        loop_type: cfg.loop_type,
+        loop_type,
         verdict: Verdict::Inconclusive,
         reason: Reason::TooShort,
         votes: [0, 0],
         score: None,
-        oscillation: empty_osc,
+        oscillation: OscillationReport {
+            regularity: None,
+            oscillating: false,
+            period_s: None,
+            pv: None,
+            op: None,
+            hagglund: None,
+            detection: None,
+        },
         indices: Indices {
             curve_fit: None,
             cross_correlation: None,
@@ -708,18 +735,39 @@ fn diagnose_series(
         recommendation: None,
         decimation,
         model: None,
-    };
+    }
+}
+
+/// Why the series (`n` samples long) cannot be diagnosed at all (too short, not finite, a
+/// constant signal), if so.
+fn screen(n: usize, sp: &[f64], pv: &[f64], op: &[f64]) -> Option<Reason> {
     if n < MIN_SAMPLES {
-        return d;
+        return Some(Reason::TooShort);
     }
     if !sp.iter().chain(pv).chain(op).all(|v| v.is_finite()) {
-        d.reason = Reason::NonFinite;
-        return d;
+        return Some(Reason::NonFinite);
     }
     if std_dev(pv) <= 0.0 || std_dev(op) <= 0.0 {
-        d.reason = Reason::ConstantSignal;
-        return d;
+        return Some(Reason::ConstantSignal);
     }
+    None
+}
+
+/// Detects and characterises the oscillation of the control error into `d.oscillation`; leaves
+/// the detrended error in `ws.e` and the detrended PV and OP in `ws.pv`, `ws.op`. Returns the
+/// period in samples if the loop oscillates.
+#[allow(clippy::too_many_arguments)]
+fn oscillation_of(
+    d: &mut Diagnosis,
+    sp: &[f64],
+    pv: &[f64],
+    op: &[f64],
+    h: f64,
+    cfg: &DiagnosisConfig,
+    ws: &mut Workspace,
+    known: Option<Detection>,
+) -> Option<f64> {
+    let n = d.samples;
     for i in 0..n {
         ws.a[i] = sp[i] - pv[i];
     }
@@ -730,7 +778,7 @@ fn diagnose_series(
         });
         d.oscillation.hagglund = Some(hg.status());
     }
-    let reg = if learned {
+    let reg = if cfg.design == Design::Learned {
         let det = match known {
             Some(det) => det,
             None => {
@@ -753,11 +801,7 @@ fn diagnose_series(
         Some(det) => det.oscillating,
         None => reg.is_some_and(|r| r.is_oscillating()),
     };
-    let Some(reg) = reg.filter(|_| d.oscillation.oscillating) else {
-        d.verdict = Verdict::NoStiction;
-        d.reason = Reason::NoOscillation;
-        return d;
-    };
+    let reg = reg.filter(|_| d.oscillation.oscillating)?;
     let period = reg.period;
     d.oscillation.period_s = Some(
         Estimate {
@@ -769,7 +813,19 @@ fn diagnose_series(
     );
     d.oscillation.pv = characterise(&ws.pv[..n], period, &mut ws.cycles).map(|c| seconds(c, h));
     d.oscillation.op = characterise(&ws.op[..n], period, &mut ws.cycles).map(|c| seconds(c, h));
+    Some(period)
+}
 
+/// The shape and correlation indices: He et al.'s curve fit, Horch's cross-correlation and the
+/// second-difference test (each where the loop type or the learned design asks for it).
+fn shape_indices(
+    d: &mut Diagnosis,
+    n: usize,
+    period: f64,
+    cfg: &DiagnosisConfig,
+    ws: &mut Workspace,
+) {
+    let learned = cfg.design == Design::Learned;
     let t = &cfg.thresholds;
     let shape = |fit: CurveFit, signal: &'static str| Index {
         result: ShapeIndex { signal, fit },
@@ -829,6 +885,17 @@ fn diagnose_series(
                 }
             });
     }
+}
+
+/// The nonlinearity indices of the detrended error in `ws.e`: harmonic coupling, and (not for
+/// the learned design) the bicoherence test.
+fn nonlinearity_indices(
+    d: &mut Diagnosis,
+    n: usize,
+    period: f64,
+    learned: bool,
+    ws: &mut Workspace,
+) {
     d.indices.coupling =
         coupling::harmonic_coupling(&ws.e[..n], period, &mut ws.coupling).map(|c| {
             let (vote, evidence) = match c.outcome {
@@ -860,43 +927,42 @@ fn diagnose_series(
             evidence,
         }
     });
+}
 
+/// The learned design's verdict: the stuck-period and movement-pattern tests on the MV proxy,
+/// then the model's probability of stiction against its two thresholds.
+fn learned_verdict(
+    d: &mut Diagnosis,
+    n: usize,
+    period: f64,
+    cfg: &DiagnosisConfig,
+    ws: &mut Workspace,
+) {
     let integrating = cfg.loop_type == LoopType::Integrating;
-    d.apparent_stiction = ellipse::apparent_stiction(&ws.op[..n], &ws.pv[..n], period, integrating);
-    if learned {
-        // MV proxy into c (PV, or its rate of change for an integrating loop).
-        stuck::mv_proxy(&ws.pv[..n], period, integrating, &mut ws.a, &mut ws.c);
-        d.indices.stuck =
-            stuck::stuck_periods(&ws.op[..n], &ws.c[..n], period, &mut ws.a, &mut ws.b);
-        d.indices.movement =
-            qualitative::movement_patterns(&ws.op[..n], &ws.c[..n], period, &mut ws.a, &mut ws.b);
-        let f = features_of(&d, ws, n, period, integrating);
-        let ex = ws.model.explain(cfg.loop_type, &f);
-        d.score = Some(2.0 * ex.probability - 1.0);
-        d.verdict = if ex.probability >= ws.model.p_stiction {
-            Verdict::Stiction
-        } else if ex.probability <= ws.model.p_no_stiction {
-            Verdict::NoStiction
-        } else {
-            Verdict::Inconclusive
-        };
-        d.model = Some(ex);
-        let votes = d.indices.votes();
-        d.votes = [
-            votes.iter().filter(|&&v| v == Vote::Stiction).count(),
-            votes.iter().filter(|&&v| v == Vote::NoStiction).count(),
-        ];
-        d.reason = Reason::Votes;
-        if d.verdict == Verdict::Stiction {
-            d.recommendation = recommend(&d);
-        }
-        return d;
-    }
-    let votes = d.indices.votes();
-    let yes = votes.iter().filter(|&&v| v == Vote::Stiction).count();
-    let no = votes.iter().filter(|&&v| v == Vote::NoStiction).count();
-    d.votes = [yes, no];
-    d.reason = Reason::Votes;
+    // MV proxy into c (PV, or its rate of change for an integrating loop).
+    stuck::mv_proxy(&ws.pv[..n], period, integrating, &mut ws.a, &mut ws.c);
+    d.indices.stuck = stuck::stuck_periods(&ws.op[..n], &ws.c[..n], period, &mut ws.a, &mut ws.b);
+    d.indices.movement =
+        qualitative::movement_patterns(&ws.op[..n], &ws.c[..n], period, &mut ws.a, &mut ws.b);
+    let f = features_of(d, ws, n, period, integrating);
+    let ex = ws.model.explain(cfg.loop_type, &f);
+    d.score = Some(2.0 * ex.probability - 1.0);
+    d.verdict = if ex.probability >= ws.model.p_stiction {
+        Verdict::Stiction
+    } else if ex.probability <= ws.model.p_no_stiction {
+        Verdict::NoStiction
+    } else {
+        Verdict::Inconclusive
+    };
+    d.model = Some(ex);
+    count_votes(d);
+}
+
+/// The earlier designs' verdict: the weighted evidence score, or Choudhury et al.'s NGI/NLI
+/// outcome alone.
+fn voted_verdict(d: &mut Diagnosis, cfg: &DiagnosisConfig) {
+    let t = &cfg.thresholds;
+    count_votes(d);
     let (score, weight) = d.indices.score(&cfg.weights);
     d.score = Some(score);
     d.verdict = if cfg.design == Design::Choudhury {
@@ -914,10 +980,16 @@ fn diagnose_series(
     } else {
         Verdict::Inconclusive
     };
-    if d.verdict == Verdict::Stiction {
-        d.recommendation = recommend(&d);
-    }
-    d
+}
+
+/// The indices' votes for and against stiction into `d.votes`; reason [`Reason::Votes`].
+fn count_votes(d: &mut Diagnosis) {
+    let votes = d.indices.votes();
+    d.votes = [
+        votes.iter().filter(|&&v| v == Vote::Stiction).count(),
+        votes.iter().filter(|&&v| v == Vote::NoStiction).count(),
+    ];
+    d.reason = Reason::Votes;
 }
 
 /// The learned verdict's features of an oscillating loop (detrended PV and OP in `ws`, the MV
