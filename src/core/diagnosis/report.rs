@@ -58,75 +58,7 @@ pub fn format_table(entries: &[(String, Diagnosis)]) -> String {
         "S [%]"
     );
     for (name, d) in entries {
-        let o = &d.oscillation;
-        let ix = &d.indices;
-        let pm = |e: Option<crate::analysis::Estimate>, prec: usize| {
-            e.map_or("-".to_string(), |e| {
-                format!("{:.p$} ± {:.p$}", e.value, e.std, p = prec)
-            })
-        };
-        let si = ix.curve_fit.map_or("-".into(), |i| {
-            format!(
-                "{:.2}{} {}",
-                i.result.fit.si,
-                if i.result.signal == "pv" { "pv" } else { "op" },
-                vote_mark(i.vote)
-            )
-        });
-        let phase = match (ix.cross_correlation, ix.second_difference) {
-            (Some(c), _) => format!("{:.2} {}", c.result.phase.abs(), vote_mark(c.vote)),
-            (None, Some(h)) => format!("g{:.3} {}", h.result.camel_gain, vote_mark(h.vote)),
-            _ => "-".into(),
-        };
-        let coupling = ix.coupling.map_or("-".into(), |c| {
-            format!(
-                "{:.2} {}",
-                c.result.bicoherence.max(c.result.tricoherence),
-                vote_mark(c.vote)
-            )
-        });
-        let (ngi, nli) = ix.nonlinearity.map_or(("-".into(), "-".into()), |b| {
-            (
-                format!("{:.4} {}", b.result.ngi, vote_mark(b.vote)),
-                format!("{:.3}", b.result.nli),
-            )
-        });
-        let short = if name.chars().count() > 40 {
-            let tail: String = name
-                .chars()
-                .rev()
-                .take(39)
-                .collect::<Vec<_>>()
-                .into_iter()
-                .rev()
-                .collect();
-            format!("…{tail}")
-        } else {
-            name.clone()
-        };
-        let _ = writeln!(
-            s,
-            "{:<40} {:<4} {:<13} {:>5} {:>9} {:>6} {:>15} {:>13} {:>10} {:>10} {:>10} {:>10} {:>6} {:>7}",
-            short,
-            match d.loop_type {
-                LoopType::SelfRegulating => "SR",
-                LoopType::Integrating => "INT",
-                LoopType::Unknown => "?",
-            },
-            d.verdict.name(),
-            d.score.map_or("-".into(), |v| format!("{v:+.2}")),
-            pm(o.period_s, 1),
-            o.regularity.map_or("-".into(), |r| format!("{:.2}", r.r)),
-            pm(o.pv.map(|c| c.amplitude), 3),
-            pm(o.op.map(|c| c.amplitude), 2),
-            si,
-            phase,
-            coupling,
-            ngi,
-            nli,
-            d.apparent_stiction
-                .map_or("-".into(), |a| format!("{:.2}", a.width)),
-        );
+        table_row(&mut s, name, d);
     }
     let _ = writeln!(
         s,
@@ -135,6 +67,91 @@ pub fn format_table(entries: &[(String, Diagnosis)]) -> String {
          |dphi|: Horch CCF phase (rad, SR loops), g: camel gain of PV's 2nd difference (INT loops); \
          NGI, NLI: Choudhury et al. 2004 bicoherence indices of the control error (nonlinear if NGI > 0.001 and NLI > 0.01)"
     );
+    recommendations(&mut s, entries);
+    explanations(&mut s, entries);
+    for (name, d) in entries {
+        if d.reason != super::Reason::Votes && d.reason != super::Reason::NoOscillation {
+            let _ = writeln!(s, "{name}: not diagnosed: {:?}", d.reason);
+        }
+    }
+    s
+}
+
+/// One loop's row of the table.
+fn table_row(s: &mut String, name: &str, d: &Diagnosis) {
+    let o = &d.oscillation;
+    let ix = &d.indices;
+    let pm = |e: Option<crate::analysis::Estimate>, prec: usize| {
+        e.map_or("-".to_string(), |e| {
+            format!("{:.p$} ± {:.p$}", e.value, e.std, p = prec)
+        })
+    };
+    let si = ix.curve_fit.map_or("-".into(), |i| {
+        format!(
+            "{:.2}{} {}",
+            i.result.fit.si,
+            if i.result.signal == "pv" { "pv" } else { "op" },
+            vote_mark(i.vote)
+        )
+    });
+    let phase = match (ix.cross_correlation, ix.second_difference) {
+        (Some(c), _) => format!("{:.2} {}", c.result.phase.abs(), vote_mark(c.vote)),
+        (None, Some(h)) => format!("g{:.3} {}", h.result.camel_gain, vote_mark(h.vote)),
+        _ => "-".into(),
+    };
+    let coupling = ix.coupling.map_or("-".into(), |c| {
+        format!(
+            "{:.2} {}",
+            c.result.bicoherence.max(c.result.tricoherence),
+            vote_mark(c.vote)
+        )
+    });
+    let (ngi, nli) = ix.nonlinearity.map_or(("-".into(), "-".into()), |b| {
+        (
+            format!("{:.4} {}", b.result.ngi, vote_mark(b.vote)),
+            format!("{:.3}", b.result.nli),
+        )
+    });
+    let short = if name.chars().count() > 40 {
+        let tail: String = name
+            .chars()
+            .rev()
+            .take(39)
+            .collect::<Vec<_>>()
+            .into_iter()
+            .rev()
+            .collect();
+        format!("…{tail}")
+    } else {
+        name.to_string()
+    };
+    let _ = writeln!(
+        s,
+        "{:<40} {:<4} {:<13} {:>5} {:>9} {:>6} {:>15} {:>13} {:>10} {:>10} {:>10} {:>10} {:>6} {:>7}",
+        short,
+        match d.loop_type {
+            LoopType::SelfRegulating => "SR",
+            LoopType::Integrating => "INT",
+            LoopType::Unknown => "?",
+        },
+        d.verdict.name(),
+        d.score.map_or("-".into(), |v| format!("{v:+.2}")),
+        pm(o.period_s, 1),
+        o.regularity.map_or("-".into(), |r| format!("{:.2}", r.r)),
+        pm(o.pv.map(|c| c.amplitude), 3),
+        pm(o.op.map(|c| c.amplitude), 2),
+        si,
+        phase,
+        coupling,
+        ngi,
+        nli,
+        d.apparent_stiction
+            .map_or("-".into(), |a| format!("{:.2}", a.width)),
+    );
+}
+
+/// The recommended compensators of the loops diagnosed with stiction.
+fn recommendations(s: &mut String, entries: &[(String, Diagnosis)]) {
     let mut first = true;
     for (name, d) in entries {
         if d.verdict != super::Verdict::Stiction {
@@ -161,6 +178,10 @@ pub fn format_table(entries: &[(String, Diagnosis)]) -> String {
             }
         }
     }
+}
+
+/// Per loop, the features that carried the learned verdict, or why it does not oscillate.
+fn explanations(s: &mut String, entries: &[(String, Diagnosis)]) {
     if entries
         .iter()
         .any(|(_, d)| d.model.is_some() || d.oscillation.detection.is_some())
@@ -204,10 +225,4 @@ pub fn format_table(entries: &[(String, Diagnosis)]) -> String {
             let _ = writeln!(s, "{name}: not oscillating ({why}): {peak}{reg}{need}");
         }
     }
-    for (name, d) in entries {
-        if d.reason != super::Reason::Votes && d.reason != super::Reason::NoOscillation {
-            let _ = writeln!(s, "{name}: not diagnosed: {:?}", d.reason);
-        }
-    }
-    s
 }
