@@ -772,7 +772,7 @@ fn corpus(
 ) -> Result<(), Failure> {
     use stictiond::diagnosis::model::{Check, Model};
     use stictiond::plant::corpus;
-    let committed = *Model::shipped();
+    let committed = Model::shipped().clone();
     let t0 = std::time::Instant::now();
     let (report, model, rows) =
         corpus::train_or_score(seed, first, loops, threads, train.is_some(), &committed);
@@ -788,7 +788,7 @@ fn corpus(
     if let Some(path) = &train {
         // Check loops: the first ten held-out loops, with the new model's probability.
         let mut ws = stictiond::diagnosis::Workspace::new(8000);
-        ws.set_model(model);
+        ws.set_model(model.clone());
         let checks: Vec<Check> = rows
             .iter()
             .filter(|r| corpus::held_out(r))
@@ -806,7 +806,10 @@ fn corpus(
             "command": format!("plantsim corpus --seed {seed} --first {first} --loops {loops} --train {}", path.display()),
             "training_part": "loops with index % 5 != 4",
             "held_out_part": "loops with index % 5 == 4",
+            "kind": report.chosen_kind,
             "l2": report.chosen_l2,
+            "boosted": report.chosen_boost,
+            "rule": "boosted trees iff their best 5-fold CV balanced accuracy >= the logistic's + 0.02 (docs/diagnosis.md, round 3)",
         });
         std::fs::write(path, model.to_json_with(trained, &checks))
             .map_err(|e| fail(format!("{}: {e}", path.display())))?;

@@ -35,11 +35,12 @@
 //! are redrawn with the next sub-seed: their verdict would be about saturation, not about the
 //! valve. The label is the valve: sticky ⇒ stiction.
 
+use crate::boost::{self, BoostParams};
 use crate::config::{
     ControllerConfig, DisturbanceConfig, ProcessConfig, ProcessKind, RunConfig, SetpointConfig,
     SimConfig, ValveConfig,
 };
-use crate::diagnosis::model::{Logistic, Model};
+use crate::diagnosis::model::{Classifier, Kind, Logistic, Model, MODEL_VERSION};
 use crate::diagnosis::{
     diagnose_with, Design, DiagnosisConfig, Features, LoopType, Verdict, Workspace, N_FEATURES,
 };
@@ -640,7 +641,7 @@ pub fn generate(seed: u64, range: std::ops::Range<u64>, threads: usize, m: &Mode
             .map(|c| {
                 sc.spawn(move || {
                     let mut ws = Workspace::new(8000);
-                    ws.set_model(*m);
+                    ws.set_model(m.clone());
                     c.iter()
                         .map(|&i| diagnose_loop(seed, i, &mut ws))
                         .collect::<Vec<_>>()
@@ -766,9 +767,9 @@ pub fn fit(rows: &[&Row], l2: f64, p_no: f64, p_yes: f64, masked: bool) -> Model
         Logistic::fit(&x, &y, l2)
     };
     Model {
-        version: 1,
-        self_regulating: part(false),
-        integrating: part(true),
+        version: MODEL_VERSION,
+        self_regulating: Classifier::Logistic(part(false)),
+        integrating: Classifier::Logistic(part(true)),
         p_stiction: p_yes,
         p_no_stiction: p_no,
     }
@@ -824,6 +825,110 @@ pub fn cross_validate(train: &[&Row]) -> Vec<CvResult> {
         .collect()
 }
 
+/// Fits boosted trees (one ensemble per loop type) on the oscillating rows given (all features).
+pub fn fit_boosted(rows: &[&Row], params: &BoostParams, p_no: f64, p_yes: f64) -> Model {
+    let part = |int: bool| {
+        let (x, y): (Vec<Features>, Vec<bool>) = rows
+            .iter()
+            .filter(|r| (r.spec.loop_type == LoopType::Integrating) == int)
+            .filter_map(|r| r.features.map(|f| (f, r.spec.stiction)))
+            .unzip();
+        boost::fit(&x, &y, params)
+    };
+    Model {
+        version: MODEL_VERSION,
+        self_regulating: Classifier::Boosted(part(false)),
+        integrating: Classifier::Boosted(part(true)),
+        p_stiction: p_yes,
+        p_no_stiction: p_no,
+    }
+}
+
+/// Cross-validation result for one cell of the boosted-trees grid.
+#[derive(Debug, Clone, Serialize)]
+pub struct BoostCv {
+    /// Settings.
+    pub params: BoostParams,
+    /// Balanced accuracy per fold.
+    pub folds: Vec<f64>,
+    /// Mean over folds.
+    pub mean: f64,
+}
+
+/// Margin by which the boosted trees' best CV balanced accuracy must beat the logistic's to be
+/// shipped (declared before the first CV run, docs/diagnosis.md round 3).
+pub const BOOST_MARGIN: f64 = 0.02;
+
+/// The first `rounds` trees of both ensembles of a boosted model.
+fn truncated_model(m: &Model, rounds: usize) -> Model {
+    let cut = |c: &Classifier| match c {
+        Classifier::Boosted(b) => Classifier::Boosted(boost::truncated(b, rounds)),
+        other => other.clone(),
+    };
+    Model {
+        self_regulating: cut(&m.self_regulating),
+        integrating: cut(&m.integrating),
+        ..m.clone()
+    }
+}
+
+/// 5-fold cross-validation (the logistic's folds) of the boosted trees over
+/// [`boost::DEPTHS`] × [`boost::ROUNDS`]; the fewer rounds are the first trees of the fit with
+/// the most (boosting is sequential), so one fit per depth and fold.
+pub fn cross_validate_boosted(train: &[&Row]) -> Vec<BoostCv> {
+    let most = boost::ROUNDS.iter().copied().max().unwrap_or(100);
+    let mut out = Vec::new();
+    for depth in boost::DEPTHS {
+        let mut folds = vec![Vec::new(); boost::ROUNDS.len()];
+        for k in 0..5u64 {
+            let (fit_rows, test_rows): (Vec<&Row>, Vec<&Row>) =
+                train.iter().partition(|r| (r.spec.index / 5) % 5 != k);
+            let full = fit_boosted(
+                &fit_rows,
+                &BoostParams::round3(depth, most),
+                P_NO_STICTION,
+                P_STICTION,
+            );
+            for (j, &rounds) in boost::ROUNDS.iter().enumerate() {
+                let m = truncated_model(&full, rounds);
+                let mut c = Confusion::default();
+                for r in &test_rows {
+                    c.add(r.spec.stiction, verdict_of(&m, r));
+                }
+                folds[j].push(c.balanced_accuracy());
+            }
+        }
+        for (j, &rounds) in boost::ROUNDS.iter().enumerate() {
+            let mean = folds[j].iter().sum::<f64>() / folds[j].len() as f64;
+            out.push(BoostCv {
+                params: BoostParams::round3(depth, rounds),
+                folds: folds[j].clone(),
+                mean,
+            });
+        }
+    }
+    out
+}
+
+/// The best grid cell (highest mean; ties: the smaller depth, then the fewer rounds).
+pub fn best_boosted(cv: &[BoostCv]) -> Option<&BoostCv> {
+    let mut best: Option<&BoostCv> = None;
+    for c in cv {
+        let better = match best {
+            None => true,
+            Some(b) => {
+                c.mean > b.mean
+                    || (c.mean == b.mean
+                        && (c.params.depth, c.params.rounds) < (b.params.depth, b.params.rounds))
+            }
+        };
+        if better {
+            best = Some(c);
+        }
+    }
+    best
+}
+
 /// Feature vector length (re-exported for the trainer's CSV).
 pub const FEATURES: usize = N_FEATURES;
 
@@ -859,6 +964,14 @@ pub struct CorpusReport {
     pub chosen_l2: Option<f64>,
     /// Whether the shipped model leaves out the [`QUALITY_FEATURES`] (only when training).
     pub chosen_masked: Option<bool>,
+    /// Cross-validation of the boosted trees' grid (only when training).
+    pub boosted_cross_validation: Vec<BoostCv>,
+    /// The logistic's CV balanced accuracy (its chosen penalty and features; only when training).
+    pub logistic_cv: Option<f64>,
+    /// The kind shipped by the round-3 rule (only when training).
+    pub chosen_kind: Option<Kind>,
+    /// The boosted settings shipped (only when the boosted trees are).
+    pub chosen_boost: Option<BoostParams>,
     /// Confusions of the model scored: whole corpus slice, held-out part, and breakdowns.
     pub slices: Vec<Slice>,
 }
@@ -985,6 +1098,10 @@ pub fn train_or_score(
         cross_validation: Vec::new(),
         chosen_l2: None,
         chosen_masked: None,
+        boosted_cross_validation: Vec::new(),
+        logistic_cv: None,
+        chosen_kind: None,
+        chosen_boost: None,
         slices: Vec::new(),
     };
     let model = if train {
@@ -998,11 +1115,28 @@ pub fn train_or_score(
         };
         let (full, masked) = (best_of(false), best_of(true));
         let use_masked = masked.1 >= full.1 - QUALITY_TOLERANCE;
-        let best = if use_masked { masked.0 } else { full.0 };
+        let (best, ba_log) = if use_masked { masked } else { full };
         report.cross_validation = cv;
         report.chosen_l2 = Some(best);
         report.chosen_masked = Some(use_masked);
-        let m = fit(&train_rows, best, P_NO_STICTION, P_STICTION, use_masked);
+        report.logistic_cv = Some(ba_log);
+        // Round 3's rule: the boosted trees' best grid cell must beat the logistic by
+        // BOOST_MARGIN.
+        let bcv = cross_validate_boosted(&train_rows);
+        let pick = best_boosted(&bcv)
+            .filter(|b| b.mean >= ba_log + BOOST_MARGIN)
+            .map(|b| b.params);
+        report.boosted_cross_validation = bcv;
+        report.chosen_kind = Some(if pick.is_some() {
+            Kind::Boosted
+        } else {
+            Kind::Logistic
+        });
+        report.chosen_boost = pick;
+        let m = match pick {
+            Some(p) => fit_boosted(&train_rows, &p, P_NO_STICTION, P_STICTION),
+            None => fit(&train_rows, best, P_NO_STICTION, P_STICTION, use_masked),
+        };
         let test: Vec<&Row> = rows.iter().filter(|r| held_out(r)).collect();
         let mut s = breakdown(&m, &test);
         for x in &mut s {
@@ -1013,7 +1147,7 @@ pub fn train_or_score(
     } else {
         let all: Vec<&Row> = rows.iter().collect();
         report.slices = breakdown(committed, &all);
-        *committed
+        committed.clone()
     };
     (report, model, rows)
 }
@@ -1057,6 +1191,29 @@ pub fn format_report(r: &CorpusReport) -> String {
             } else {
                 ""
             }
+        );
+    }
+    for c in &r.boosted_cross_validation {
+        let _ = writeln!(
+            s,
+            "  5-fold CV boosted depth {} rounds {:<4} balanced accuracy {:.3} (folds {:?})",
+            c.params.depth,
+            c.params.rounds,
+            c.mean,
+            c.folds
+                .iter()
+                .map(|v| format!("{v:.3}"))
+                .collect::<Vec<_>>()
+        );
+    }
+    if let (Some(kind), Some(log)) = (r.chosen_kind, r.logistic_cv) {
+        let _ = writeln!(
+            s,
+            "  shipped: {kind:?} (rule: boosted iff its best CV >= logistic {log:.3} + {BOOST_MARGIN}){}",
+            r.chosen_boost.map_or(String::new(), |p| format!(
+                ", depth {} rounds {}",
+                p.depth, p.rounds
+            ))
         );
     }
     let _ = writeln!(

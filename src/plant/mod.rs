@@ -24,6 +24,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use thiserror::Error;
 
+pub mod boost;
 pub mod corpus;
 pub mod csv_table;
 pub mod dataset;

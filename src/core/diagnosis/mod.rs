@@ -509,7 +509,7 @@ pub struct Workspace {
     coupling: coupling::CouplingScratch,
     bicoherence: bicoherence::BicoherenceScratch,
     dec: [Vec<f64>; 3],
-    model: Model,
+    model: std::borrow::Cow<'static, Model>,
 }
 
 impl Workspace {
@@ -535,7 +535,7 @@ impl Workspace {
                 vec![0.0; WORK_LEN],
                 vec![0.0; WORK_LEN],
             ],
-            model: *Model::shipped(),
+            model: std::borrow::Cow::Borrowed(Model::shipped()),
         }
     }
 
@@ -546,7 +546,7 @@ impl Workspace {
 
     /// Uses model `m` for the learned verdict instead of the committed one (training and tests).
     pub fn set_model(&mut self, m: Model) {
-        self.model = m;
+        self.model = std::borrow::Cow::Owned(m);
     }
 }
 

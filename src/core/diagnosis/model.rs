@@ -1,11 +1,19 @@
-//! The learned verdict: a logistic regression on the indices and shape features of an oscillating
-//! loop, one per loop type, trained on the simulated corpus (`plantsim corpus`, docs/diagnosis.md)
-//! and committed as `model.json` (embedded with `include_str!`, parsed once).
+//! The learned verdict: a classifier on the indices and shape features of an oscillating loop,
+//! one per loop type, trained on the simulated corpus (`plantsim corpus`, docs/diagnosis.md) and
+//! committed as `model.json` (embedded with `include_str!`, parsed once). Two kinds:
 //!
-//! P(stiction) = σ(b + Σᵢ wᵢ·(xᵢ − μᵢ)/sᵢ). Each term wᵢ·(xᵢ − μᵢ)/sᵢ is feature i's contribution
-//! to the log-odds, which is what `plantsim diagnose` prints: the verdict is explained by the
-//! features that carried it. *Stiction* if P ≥ `p_stiction`, *no stiction* if P ≤
+//! * [`Logistic`]: P(stiction) = σ(b + Σᵢ wᵢ·(xᵢ − μᵢ)/sᵢ); feature i's contribution to the
+//!   log-odds is wᵢ·(xᵢ − μᵢ)/sᵢ.
+//! * [`Boosted`]: gradient-boosted decision trees (Friedman 2001; Newton leaf values as in
+//!   XGBoost, Chen & Guestrin 2016): log-odds = base + Σ_trees leaf value. Contributions are the
+//!   per-feature path contributions of Saabas: walking a tree from its root to the leaf, each
+//!   split credits the change of node value (child − parent) to the feature it tests, so
+//!   contributions + bias (base + Σ root values) = log-odds exactly.
+//!
+//! Either way the contributions are what `plantsim diagnose` prints: the verdict is explained by
+//! the features that carried it. *Stiction* if P ≥ `p_stiction`, *no stiction* if P ≤
 //! `p_no_stiction`, *inconclusive* in between (the band was fixed a priori at 0.3–0.7).
+//! Inference is a walk over the committed nodes: no allocation.
 
 use super::features::{Features, FEATURE_NAMES, N_FEATURES};
 use super::LoopType;
@@ -29,15 +37,60 @@ pub struct Logistic {
     pub bias: f64,
 }
 
-/// The model file: one logistic regression per loop type and the decision band.
+/// Format version of `model.json` this build reads (2: with `kind`).
+pub const MODEL_VERSION: u32 = 2;
+
+/// One node of a regression tree. A leaf has `left == 0` (the root is node 0, so no child is).
 #[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Node {
+    /// Feature tested (index in [`FEATURE_NAMES`]); 0 for a leaf.
+    pub feature: u8,
+    /// Split: x ≤ threshold goes left.
+    pub threshold: f64,
+    /// Left child (0: leaf).
+    pub left: u32,
+    /// Right child (0: leaf).
+    pub right: u32,
+    /// Node value (log-odds units, shrinkage applied): the leaf's output, or for an inner node
+    /// the Newton value of its training rows (used only by the explanation).
+    pub value: f64,
+}
+
+/// A regression tree: nodes in an order where every child comes after its parent.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Tree {
+    /// Nodes; node 0 is the root.
+    pub nodes: Vec<Node>,
+}
+
+/// Gradient-boosted trees on the raw features (logistic loss).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Boosted {
+    /// Initial log-odds (before any tree).
+    pub base: f64,
+    /// The trees, in boosting order.
+    pub trees: Vec<Tree>,
+}
+
+/// The classifier for one loop type.
+#[derive(Debug, Clone, PartialEq)]
+#[allow(clippy::large_enum_variant)] // two per model, built once, never moved in a hot path
+pub enum Classifier {
+    /// Logistic regression on standardised features.
+    Logistic(Logistic),
+    /// Gradient-boosted trees.
+    Boosted(Boosted),
+}
+
+/// The model file: one classifier per loop type (both of one kind) and the decision band.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Model {
-    /// Format version (1).
+    /// Format version ([`MODEL_VERSION`]).
     pub version: u32,
     /// For self-regulating (and unknown) loops.
-    pub self_regulating: Logistic,
+    pub self_regulating: Classifier,
     /// For integrating loops.
-    pub integrating: Logistic,
+    pub integrating: Classifier,
     /// P(stiction) at or above which the verdict is stiction.
     pub p_stiction: f64,
     /// P(stiction) at or below which the verdict is no stiction.
@@ -51,7 +104,8 @@ pub struct Explanation {
     pub probability: f64,
     /// Log-odds (bias + Σ contributions).
     pub logit: f64,
-    /// Intercept of the model used.
+    /// What the log-odds are before any feature speaks: the logistic's intercept, or the
+    /// boosted trees' base score plus their root values.
     pub bias: f64,
     /// The features.
     pub features: Features,
@@ -77,13 +131,24 @@ impl Explanation {
     }
 }
 
+/// Model kind in the file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Kind {
+    /// [`Logistic`].
+    Logistic,
+    /// [`Boosted`].
+    Boosted,
+}
+
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct ModelFile {
     version: u32,
+    kind: Kind,
     features: Vec<String>,
-    self_regulating: Logistic,
-    integrating: Logistic,
+    self_regulating: serde_json::Value,
+    integrating: serde_json::Value,
     p_stiction: f64,
     p_no_stiction: f64,
     /// How the model was trained (documentation for readers of the file; not used).
@@ -92,6 +157,80 @@ struct ModelFile {
     trained: serde_json::Value,
     #[serde(default)]
     checks: Vec<Check>,
+}
+
+/// A tree as stored: one array per node field.
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TreeFile {
+    feature: Vec<u8>,
+    threshold: Vec<f64>,
+    left: Vec<u32>,
+    right: Vec<u32>,
+    value: Vec<f64>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BoostedFile {
+    base: f64,
+    trees: Vec<TreeFile>,
+}
+
+impl TreeFile {
+    fn of(t: &Tree) -> TreeFile {
+        TreeFile {
+            feature: t.nodes.iter().map(|n| n.feature).collect(),
+            threshold: t.nodes.iter().map(|n| n.threshold).collect(),
+            left: t.nodes.iter().map(|n| n.left).collect(),
+            right: t.nodes.iter().map(|n| n.right).collect(),
+            value: t.nodes.iter().map(|n| n.value).collect(),
+        }
+    }
+
+    /// The tree, checked: equal lengths, features in range, finite numbers, every child after
+    /// its parent and inside the tree (so a walk ends), both children or none.
+    fn tree(self) -> Result<Tree, ModelError> {
+        let n = self.value.len();
+        if n == 0
+            || [
+                self.feature.len(),
+                self.threshold.len(),
+                self.left.len(),
+                self.right.len(),
+            ]
+            .iter()
+            .any(|&l| l != n)
+        {
+            return Err(ModelError::Invalid(
+                "tree: empty or node arrays of unequal length",
+            ));
+        }
+        let mut nodes = Vec::with_capacity(n);
+        for i in 0..n {
+            let (l, r) = (self.left[i] as usize, self.right[i] as usize);
+            let leaf = l == 0 && r == 0;
+            if !leaf && (l <= i || r <= i || l >= n || r >= n) {
+                return Err(ModelError::Invalid(
+                    "tree: a child must come after its parent",
+                ));
+            }
+            if self.feature[i] as usize >= N_FEATURES {
+                return Err(ModelError::Invalid("tree: feature index out of range"));
+            }
+            if !self.threshold[i].is_finite() || !self.value[i].is_finite() {
+                return Err(ModelError::Invalid("tree: non-finite threshold or value"));
+            }
+            nodes.push(Node {
+                feature: self.feature[i],
+                threshold: self.threshold[i],
+                left: self.left[i],
+                right: self.right[i],
+                value: self.value[i],
+            });
+        }
+        Ok(Tree { nodes })
+    }
 }
 
 /// A corpus loop and the P(stiction) the model gave it when the file was written: a test
@@ -122,22 +261,48 @@ pub enum ModelError {
 }
 
 impl Model {
-    /// Parses and checks a model file.
+    /// Parses and checks a model file (version [`MODEL_VERSION`] only).
     pub fn parse(s: &str) -> Result<Model, ModelError> {
         let f: ModelFile = serde_json::from_str(s)?;
+        if f.version != MODEL_VERSION {
+            return Err(ModelError::Invalid("model file: version must be 2"));
+        }
         if f.features.len() != N_FEATURES
             || f.features.iter().zip(FEATURE_NAMES).any(|(a, b)| a != b)
         {
             return Err(ModelError::Features(f.features));
         }
-        let finite = |l: &Logistic| {
-            l.bias.is_finite()
-                && l.mean.iter().chain(&l.weights).all(|v| v.is_finite())
-                && l.scale.iter().all(|v| v.is_finite() && *v > 0.0)
+        let classifier = |v: serde_json::Value| -> Result<Classifier, ModelError> {
+            match f.kind {
+                Kind::Logistic => {
+                    let l: Logistic = serde_json::from_value(v)?;
+                    let ok = l.bias.is_finite()
+                        && l.mean.iter().chain(&l.weights).all(|v| v.is_finite())
+                        && l.scale.iter().all(|v| v.is_finite() && *v > 0.0);
+                    if !ok {
+                        return Err(ModelError::Invalid("non-finite or non-positive parameter"));
+                    }
+                    Ok(Classifier::Logistic(l))
+                }
+                Kind::Boosted => {
+                    let b: BoostedFile = serde_json::from_value(v)?;
+                    if !b.base.is_finite() {
+                        return Err(ModelError::Invalid("non-finite base score"));
+                    }
+                    let trees = b
+                        .trees
+                        .into_iter()
+                        .map(TreeFile::tree)
+                        .collect::<Result<Vec<_>, _>>()?;
+                    Ok(Classifier::Boosted(Boosted {
+                        base: b.base,
+                        trees,
+                    }))
+                }
+            }
         };
-        if !finite(&f.self_regulating) || !finite(&f.integrating) {
-            return Err(ModelError::Invalid("non-finite or non-positive parameter"));
-        }
+        let self_regulating = classifier(f.self_regulating.clone())?;
+        let integrating = classifier(f.integrating.clone())?;
         if !(0.0 < f.p_no_stiction && f.p_no_stiction <= f.p_stiction && f.p_stiction < 1.0) {
             return Err(ModelError::Invalid(
                 "need 0 < p_no_stiction <= p_stiction < 1",
@@ -145,8 +310,8 @@ impl Model {
         }
         Ok(Model {
             version: f.version,
-            self_regulating: f.self_regulating,
-            integrating: f.integrating,
+            self_regulating,
+            integrating,
             p_stiction: f.p_stiction,
             p_no_stiction: f.p_no_stiction,
         })
@@ -157,19 +322,50 @@ impl Model {
         Ok(serde_json::from_str::<ModelFile>(s)?.checks)
     }
 
+    /// The kind of the model (that of its self-regulating classifier).
+    pub fn kind(&self) -> Kind {
+        match self.self_regulating {
+            Classifier::Logistic(_) => Kind::Logistic,
+            Classifier::Boosted(_) => Kind::Boosted,
+        }
+    }
+
     /// The model file as JSON (with the feature names), how it was trained, and check loops.
+    /// Trees are written one per line (the file stays small and readable).
     pub fn to_json_with(&self, trained: serde_json::Value, checks: &[Check]) -> String {
-        let v = serde_json::json!({
+        let head = serde_json::json!({
             "version": self.version,
+            "kind": self.kind(),
             "features": FEATURE_NAMES,
             "trained": trained,
             "checks": checks,
-            "self_regulating": self.self_regulating,
-            "integrating": self.integrating,
             "p_stiction": self.p_stiction,
             "p_no_stiction": self.p_no_stiction,
         });
-        serde_json::to_string_pretty(&v).unwrap_or_default() + "\n"
+        let head = serde_json::to_string_pretty(&head).unwrap_or_default();
+        let head = head.trim_end().trim_end_matches('}').trim_end();
+        let part = |c: &Classifier| match c {
+            Classifier::Logistic(l) => serde_json::to_string_pretty(l)
+                .unwrap_or_default()
+                .replace('\n', "\n  "),
+            Classifier::Boosted(b) => {
+                let trees: Vec<String> = b
+                    .trees
+                    .iter()
+                    .map(|t| serde_json::to_string(&TreeFile::of(t)).unwrap_or_default())
+                    .collect();
+                format!(
+                    "{{\n    \"base\": {},\n    \"trees\": [\n      {}\n    ]\n  }}",
+                    serde_json::to_string(&b.base).unwrap_or_default(),
+                    trees.join(",\n      ")
+                )
+            }
+        };
+        format!(
+            "{head},\n  \"self_regulating\": {},\n  \"integrating\": {}\n}}\n",
+            part(&self.self_regulating),
+            part(&self.integrating)
+        )
     }
 
     /// The model file as JSON without training notes or checks.
@@ -184,8 +380,8 @@ impl Model {
         M.get_or_init(|| Model::parse(MODEL_JSON).expect("committed model.json is valid"))
     }
 
-    /// The regression for a loop type.
-    pub fn for_loop(&self, t: LoopType) -> &Logistic {
+    /// The classifier for a loop type.
+    pub fn for_loop(&self, t: LoopType) -> &Classifier {
         match t {
             LoopType::Integrating => &self.integrating,
             LoopType::SelfRegulating | LoopType::Unknown => &self.self_regulating,
@@ -194,7 +390,78 @@ impl Model {
 
     /// Explains features `x` of a loop of type `t`.
     pub fn explain(&self, t: LoopType, x: &Features) -> Explanation {
-        self.for_loop(t).explain(x)
+        match self.for_loop(t) {
+            Classifier::Logistic(l) => l.explain(x),
+            Classifier::Boosted(b) => b.explain(x),
+        }
+    }
+}
+
+impl Tree {
+    /// Walks the tree for `x`: adds each split's change of node value to the contribution of
+    /// the feature it tests; returns (root value, leaf value).
+    pub fn walk(&self, x: &Features, contributions: &mut [f64; N_FEATURES]) -> (f64, f64) {
+        let Some(root) = self.nodes.first() else {
+            return (0.0, 0.0);
+        };
+        let mut n = root;
+        while n.left != 0 {
+            let f = n.feature as usize;
+            // Checked at load: children come after their parent and inside the tree.
+            let next = if x.0[f] <= n.threshold {
+                n.left
+            } else {
+                n.right
+            };
+            let c = &self.nodes[next as usize];
+            contributions[f] += c.value - n.value;
+            n = c;
+        }
+        (root.value, n.value)
+    }
+
+    /// The leaf value for `x`.
+    pub fn predict(&self, x: &Features) -> f64 {
+        let mut i = 0usize;
+        while let Some(n) = self.nodes.get(i) {
+            if n.left == 0 {
+                return n.value;
+            }
+            i = if x.0[n.feature as usize] <= n.threshold {
+                n.left
+            } else {
+                n.right
+            } as usize;
+        }
+        0.0
+    }
+}
+
+impl Boosted {
+    /// Log-odds of stiction for `x` (base + Σ leaf values, in tree order).
+    pub fn logit(&self, x: &Features) -> f64 {
+        self.trees
+            .iter()
+            .fold(self.base, |acc, t| acc + t.predict(x))
+    }
+
+    /// P(stiction) with Saabas path contributions: bias = base + Σ root values, and bias +
+    /// Σ contributions = log-odds (up to rounding).
+    pub fn explain(&self, x: &Features) -> Explanation {
+        let mut c = [0.0; N_FEATURES];
+        let (mut bias, mut logit) = (self.base, self.base);
+        for t in &self.trees {
+            let (root, leaf) = t.walk(x, &mut c);
+            bias += root;
+            logit += leaf;
+        }
+        Explanation {
+            probability: sigmoid(logit),
+            logit,
+            bias,
+            features: *x,
+            contributions: c,
+        }
     }
 }
 
@@ -337,6 +604,11 @@ mod tests {
         assert!(m.p_no_stiction <= m.p_stiction);
         let back = Model::parse(&m.to_json()).unwrap();
         assert_eq!(back, m);
+        assert!(
+            MODEL_JSON.len() <= 1 << 20,
+            "model.json is {} bytes",
+            MODEL_JSON.len()
+        );
     }
 
     #[test]
@@ -357,5 +629,92 @@ mod tests {
         assert!(e.probability > 0.9);
         assert!(e.contributions[0].abs() > e.contributions[1].abs());
         assert!(l.explain(&x[1]).probability < 0.1);
+    }
+
+    /// A hand-made two-tree ensemble: the Saabas contributions plus the bias give the log-odds
+    /// exactly, each split credits its own feature, and the file form reads back the same.
+    #[test]
+    fn boosted_contributions_sum_to_the_logit_and_round_trip() {
+        let node = |feature: u8, threshold: f64, left: u32, right: u32, value: f64| Node {
+            feature,
+            threshold,
+            left,
+            right,
+            value,
+        };
+        let t1 = Tree {
+            nodes: vec![
+                node(0, 0.5, 1, 2, 0.1),
+                node(3, 1.0, 3, 4, -0.4),
+                node(0, 0.0, 0, 0, 0.7),
+                node(0, 0.0, 0, 0, -0.9),
+                node(0, 0.0, 0, 0, 0.2),
+            ],
+        };
+        let t2 = Tree {
+            nodes: vec![
+                node(11, 0.25, 1, 2, -0.05),
+                node(0, 0.0, 0, 0, 0.3),
+                node(0, 0.0, 0, 0, -0.2),
+            ],
+        };
+        let b = Boosted {
+            base: 0.2,
+            trees: vec![t1, t2],
+        };
+        let mut x = Features::neutral();
+        x.0[0] = 0.3; // t1: left (−0.4 − 0.1 to si)
+        x.0[3] = 2.0; // then right (0.2 + 0.4 to coupling)
+        x.0[11] = 0.1; // t2: left (0.3 + 0.05 to band_fraction)
+        let e = b.explain(&x);
+        assert!((e.logit - (0.2 + 0.2 + 0.3)).abs() < 1e-12, "{}", e.logit);
+        assert!((e.logit - b.logit(&x)).abs() < 1e-12);
+        let sum: f64 = e.bias + e.contributions.iter().sum::<f64>();
+        assert!((sum - e.logit).abs() < 1e-12, "{sum} vs {}", e.logit);
+        assert!((e.bias - (0.2 + 0.1 - 0.05)).abs() < 1e-12);
+        assert!((e.contributions[0] + 0.5).abs() < 1e-12);
+        assert!((e.contributions[3] - 0.6).abs() < 1e-12);
+        assert!((e.contributions[11] - 0.35).abs() < 1e-12);
+        assert!((e.probability - 1.0 / (1.0 + (-0.7f64).exp())).abs() < 1e-12);
+        let m = Model {
+            version: MODEL_VERSION,
+            self_regulating: Classifier::Boosted(b.clone()),
+            integrating: Classifier::Boosted(b),
+            p_stiction: 0.7,
+            p_no_stiction: 0.3,
+        };
+        let back = Model::parse(&m.to_json()).unwrap();
+        assert_eq!(back, m);
+        assert_eq!(back.kind(), Kind::Boosted);
+    }
+
+    #[test]
+    fn a_tree_whose_child_points_back_is_rejected() {
+        let good = Model::parse(MODEL_JSON).unwrap();
+        let bad = Model {
+            self_regulating: Classifier::Boosted(Boosted {
+                base: 0.0,
+                trees: vec![Tree {
+                    nodes: vec![Node {
+                        feature: 0,
+                        threshold: 0.0,
+                        left: 0,
+                        right: 1,
+                        value: 0.0,
+                    }],
+                }],
+            }),
+            ..good.clone()
+        };
+        let bad = Model {
+            integrating: bad.self_regulating.clone(),
+            ..bad
+        };
+        assert!(matches!(
+            Model::parse(&bad.to_json()),
+            Err(ModelError::Invalid(_))
+        ));
+        let old = good.to_json().replace("\"version\": 2", "\"version\": 1");
+        assert!(Model::parse(&old).is_err());
     }
 }
