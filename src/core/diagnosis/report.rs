@@ -199,10 +199,13 @@ fn explanations(s: &mut String, entries: &[(String, Diagnosis)]) {
                 "{name}: P(stiction) = {:.3}, log-odds {:+.2} = bias {:+.2}",
                 e.probability, e.logit, e.bias
             );
+            let mut shown = 0.0;
             for (f, v, c) in e.top(5) {
                 let _ = write!(s, " {c:+.2} {f}={v:.3}");
+                shown += c;
             }
-            let _ = writeln!(s);
+            let rest = e.logit - e.bias - shown;
+            let _ = writeln!(s, " {rest:+.2} the other features");
         } else if let Some(det) = d.oscillation.detection.filter(|x| !x.oscillating) {
             let why = det.why_not.map_or("-", |w| w.name());
             let peak = det.peak.map_or("no spectral peak".to_string(), |p| {
