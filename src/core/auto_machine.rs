@@ -6,8 +6,9 @@
 //!  observing ─────────────────────► compensating ───────────────► evaluating
 //!      ▲  (confirm consecutive            (f_k on, transient)          │ evaluate_periods·T
 //!      │   assessments, period stable)                                 ▼
-//!      │                                  PV amplitude fell ≥ min_reduction and
-//!      │                                  travel ≤ max_travel_ratio × before ──► kept
+//!      │                                  cycle amplitude fell ≥ min_reduction, raw one
+//!      │                                  did not rise, travel ≤ max_travel_ratio × before
+//!      │                                  ──► kept
 //!      │  backoff over                    otherwise: f_k off ──► backoff (backoff_s, doubling)
 //!      └──────────────────────────────────────────────────────────┘   or rejected after
 //!                                                                     max_rejections
@@ -33,11 +34,15 @@
 //! per period, never more often than h_k = 5h, so the knocker's travel relative to the loop's stays
 //! about the same at any period; τ stays 2h. Loops up to T = 200 s keep the paper's h_k = 5h.
 //!
-//! PV amplitude is measured as √2 × the standard deviation of e over `evaluate_periods` periods (the
-//! amplitude of a sinusoid; robust to noise and to the dither's own ripple, which it includes), right
-//! before switch-on and after the settling time. Travel is Σ|Δu| per sample of the command the
-//! daemon sends (the daemon does not see the stem; for a sticky valve the stem moves less than the
-//! command, so this is the conservative side).
+//! **The judge.** Right before switch-on and after the settling time, over `evaluate_periods`
+//! periods each, the machine measures two amplitudes of e: the *cycle amplitude*, √2 × the
+//! standard deviation of e after a two-pole low-pass with corner `lowpass_corner`/T ([`LowPass`]:
+//! measurement noise and the compensator's fast ripple mostly removed, the cycle kept), and the
+//! *raw amplitude*, √2 × the standard deviation of e itself (the amplitude of a sinusoid; it
+//! includes noise and the dither's own ripple). A trial is kept iff the cycle amplitude fell by
+//! `min_reduction`, the raw amplitude did not rise, and the travel stayed within budget. Travel is
+//! Σ|Δu| per sample of the command the daemon sends (the daemon does not see the stem; for a
+//! sticky valve the stem moves less than the command, so this is the conservative side).
 
 use crate::compensator::Method;
 use crate::config::{AutoApply, AutoConfig};
@@ -108,7 +113,8 @@ pub enum AutoReason {
     Settling,
     /// Measuring the compensated loop.
     Measuring,
-    /// Kept: the PV amplitude fell by at least `min_reduction` within the travel budget.
+    /// Kept: the cycle amplitude fell by at least `min_reduction`, the raw amplitude did not
+    /// rise, and the travel stayed within budget.
     Reduced,
     /// Rejected: the PV amplitude did not fall by `min_reduction`.
     TooLittleReduction,
@@ -116,6 +122,9 @@ pub enum AutoReason {
     TravelBudgetExceeded,
     /// Rejected: both of the above.
     NoReductionAndTravelExceeded,
+    /// Rejected: the cycle amplitude fell enough within the travel budget, but the raw
+    /// amplitude (√2·σ of the unfiltered control error) rose: the compensator added variability.
+    RawAmplitudeRose,
     /// Trial aborted: the input went stale or its publisher restarted.
     InputInterrupted,
     /// `stictiond ctl` changed the loop.
@@ -244,20 +253,52 @@ impl Assessment {
 /// PV amplitude and travel over a span of samples.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Measure {
-    /// √2 × standard deviation of the control error, PV units.
+    /// Cycle amplitude, the one the trial is judged on: √2 × standard deviation of the control
+    /// error after the judge's [`LowPass`], divided by the filter's gain at the confirmed period
+    /// (so a sine at T reads its amplitude), PV units. With `lowpass_corner = 0` it is
+    /// [`Measure::pv_amp_raw`].
     pub pv_amp: f64,
+    /// √2 × standard deviation of the raw control error (noise, dither ripple and all), PV units.
+    pub pv_amp_raw: f64,
     /// Σ|Δu| per sample of the command, %.
     pub travel: f64,
     /// Samples measured.
     pub samples: u64,
 }
 
-/// Streaming mean/variance (Welford) and travel of one span. O(1), no allocation.
+/// Streaming mean/variance (Welford) of one signal. O(1), no allocation.
+#[derive(Debug, Clone, Copy)]
+struct Welford {
+    mean: f64,
+    m2: f64,
+}
+
+impl Welford {
+    const EMPTY: Welford = Welford { mean: 0.0, m2: 0.0 };
+
+    /// Adds `x` as the `n`-th sample (n ≥ 1).
+    fn push(&mut self, n: u64, x: f64) {
+        let d = x - self.mean;
+        self.mean += d / n as f64;
+        self.m2 += d * (x - self.mean);
+    }
+
+    /// √2 × standard deviation over `n` samples (0 for none).
+    fn amp(&self, n: u64) -> f64 {
+        if n > 0 {
+            (2.0 * self.m2 / n as f64).sqrt()
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Raw and low-passed amplitude and travel of one span. O(1), no allocation.
 #[derive(Debug, Clone, Copy)]
 struct Acc {
     n: u64,
-    mean: f64,
-    m2: f64,
+    raw: Welford,
+    low: Welford,
     travel: f64,
     steps: u64,
     last_u: f64,
@@ -266,18 +307,18 @@ struct Acc {
 impl Acc {
     const EMPTY: Acc = Acc {
         n: 0,
-        mean: 0.0,
-        m2: 0.0,
+        raw: Welford::EMPTY,
+        low: Welford::EMPTY,
         travel: 0.0,
         steps: 0,
         last_u: f64::NAN,
     };
 
-    fn push(&mut self, e: f64, u: f64) {
+    /// One sample: raw control error `e`, its low-passed value `low`, command `u`.
+    fn push(&mut self, e: f64, low: f64, u: f64) {
         self.n += 1;
-        let d = e - self.mean;
-        self.mean += d / self.n as f64;
-        self.m2 += d * (e - self.mean);
+        self.raw.push(self.n, e);
+        self.low.push(self.n, low);
         if self.last_u.is_finite() {
             self.travel += (u - self.last_u).abs();
             self.steps += 1;
@@ -287,11 +328,8 @@ impl Acc {
 
     fn measure(&self) -> Measure {
         Measure {
-            pv_amp: if self.n > 0 {
-                (2.0 * self.m2 / self.n as f64).sqrt()
-            } else {
-                0.0
-            },
+            pv_amp: self.low.amp(self.n),
+            pv_amp_raw: self.raw.amp(self.n),
             travel: if self.steps > 0 {
                 self.travel / self.steps as f64
             } else {
@@ -300,6 +338,103 @@ impl Acc {
             samples: self.n,
         }
     }
+}
+
+/// The judge's low-pass: two identical first-order sections y += α(x − y) in series (a
+/// critically damped two-pole filter) with corner `lowpass_corner`/T, T the confirmed period.
+/// Its output is divided by its gain at T, so a sine at T reads its own amplitude. O(1) per
+/// sample, two numbers of state.
+///
+/// Why this filter: the control error of a noisy sticky loop is a slow cycle plus broadband noise
+/// (PV measurement noise enters e directly) plus, once compensated, the compensator's fast ripple.
+/// Only the cycle is what the trial should reduce. With the default corner 5/T (α = 1 −
+/// e^(−2π·5h/T)), relative to the gain at T: a sine at T/2 keeps 0.90, at T/3 0.77 (a stiction
+/// cycle's harmonics count less, and a cycle that the compensator speeds up reads ≤ 10 % low at
+/// T/2); the sinusoid dither at 8/T passes 0.29, knocker pulses at 40/T about 0.016; white
+/// noise keeps σ × 0.13 at T = 483 h (×0.09 at 1000 h, ×0.32 at 83 h), against ×1 for the raw
+/// √2·σ. A moving average over T/10 would attenuate noise alike (×0.14 at 483 h) but needs the
+/// last T/10 samples during the trial, when the history ring is not written.
+///
+/// The filter runs continuously from the start of the history through the settling time into
+/// the measurement (it is started at the history's mean), so its start transient (time constant
+/// T/(2π·corner) ≈ T/31) has died out long before either span is measured, and "before" and
+/// "after" see the same filter in the same steady state.
+#[derive(Debug, Clone, Copy)]
+struct LowPass {
+    alpha: f64,
+    gain: f64,
+    y1: f64,
+    y2: f64,
+}
+
+impl LowPass {
+    /// No filtering (the raw judge).
+    const OFF: LowPass = LowPass {
+        alpha: 1.0,
+        gain: 1.0,
+        y1: 0.0,
+        y2: 0.0,
+    };
+
+    /// The filter for `corner`/T (0: none) at sample time `h`, started at `x0`.
+    fn new(corner: f64, period_s: f64, h: f64, x0: f64) -> LowPass {
+        if !(corner > 0.0 && period_s > 0.0 && h > 0.0) {
+            return LowPass {
+                y1: x0,
+                y2: x0,
+                ..LowPass::OFF
+            };
+        }
+        let alpha = 1.0 - (-std::f64::consts::TAU * corner * h / period_s).exp();
+        let (beta, w) = (1.0 - alpha, std::f64::consts::TAU * h / period_s);
+        // |α / (1 − β e^{−jω})|² = the amplitude gain of the two sections at T.
+        let gain = alpha * alpha / (1.0 - 2.0 * beta * w.cos() + beta * beta);
+        LowPass {
+            alpha,
+            gain: if gain.is_finite() && gain > 0.0 {
+                gain
+            } else {
+                1.0
+            },
+            y1: x0,
+            y2: x0,
+        }
+    }
+
+    /// Filters one sample; returns the output divided by the gain at T.
+    fn push(&mut self, x: f64) -> f64 {
+        self.y1 += self.alpha * (x - self.y1);
+        self.y2 += self.alpha * (self.y1 - self.y2);
+        self.y2 / self.gain
+    }
+}
+
+/// The judge's two amplitudes of `x[from..]` for a cycle of period `period_s` at sample time `h`
+/// s: (cycle amplitude with the low-pass of corner `lowpass_corner`/T, raw √2·σ), as
+/// [`Measure::pv_amp`] and [`Measure::pv_amp_raw`]. The low-pass runs over all of `x` (started at
+/// its mean), so samples before `from` warm it up, as the history does for the trial's "before".
+/// For offline checks of a recorded signal (e.g. a plant's PV in the HIL tests); allocation-free.
+pub fn amplitudes(
+    x: &[f64],
+    from: usize,
+    lowpass_corner: f64,
+    period_s: f64,
+    h: f64,
+) -> (f64, f64) {
+    let mut mean = Welford::EMPTY;
+    for (i, &v) in x.iter().enumerate() {
+        mean.push(i as u64 + 1, v);
+    }
+    let mut lp = LowPass::new(lowpass_corner, period_s, h, mean.mean);
+    let mut acc = Acc::EMPTY;
+    for (i, &v) in x.iter().enumerate() {
+        let low = lp.push(v);
+        if i >= from {
+            acc.push(v, low, 0.0);
+        }
+    }
+    let m = acc.measure();
+    (m.pv_amp, m.pv_amp_raw)
 }
 
 /// What the loop core should do after a supervisor step.
@@ -390,10 +525,15 @@ pub struct AutoStatus {
     pub rejections: u32,
     /// Oscillation period the current or last trial was derived from, s.
     pub period_s: Option<f64>,
-    /// PV amplitude before switch-on (√2·σ of SP − PV), PV units.
+    /// Cycle amplitude before switch-on, the judged one ([`Measure::pv_amp`]: √2·σ of SP − PV
+    /// after the judge's low-pass, scaled to read a sine at T), PV units.
     pub pv_amp_before: Option<f64>,
-    /// PV amplitude with compensation, after settling.
+    /// Cycle amplitude with compensation, after settling (as `pv_amp_before`).
     pub pv_amp_after: Option<f64>,
+    /// Raw amplitude before switch-on (√2·σ of the unfiltered SP − PV), PV units.
+    pub pv_amp_raw_before: Option<f64>,
+    /// Raw amplitude with compensation, after settling.
+    pub pv_amp_raw_after: Option<f64>,
     /// Command travel per sample before switch-on, %.
     pub travel_before: Option<f64>,
     /// Command travel per sample with compensation, %.
@@ -423,9 +563,17 @@ pub struct AutoStatus {
 }
 
 impl AutoStatus {
-    /// PV amplitude reduction of the last trial, fraction (1 − after/before).
+    /// Cycle amplitude reduction of the last trial, fraction (1 − after/before).
     pub fn reduction(&self) -> Option<f64> {
         match (self.pv_amp_before, self.pv_amp_after) {
+            (Some(b), Some(a)) if b > 0.0 => Some(1.0 - a / b),
+            _ => None,
+        }
+    }
+
+    /// Raw amplitude reduction of the last trial, fraction (1 − after/before).
+    pub fn raw_reduction(&self) -> Option<f64> {
+        match (self.pv_amp_raw_before, self.pv_amp_raw_after) {
             (Some(b), Some(a)) if b > 0.0 => Some(1.0 - a / b),
             _ => None,
         }
@@ -475,6 +623,8 @@ pub struct AutoMachine {
     eval_len: u64,
     left: u64,
     acc: Acc,
+    // The judge's low-pass, set at confirmation, run through settling and measuring.
+    lp: LowPass,
     trials: u32,
     rejections: u32,
 }
@@ -514,6 +664,7 @@ impl AutoMachine {
             eval_len: 0,
             left: 0,
             acc: Acc::EMPTY,
+            lp: LowPass::OFF,
             trials: 0,
             rejections: 0,
         }
@@ -582,15 +733,26 @@ impl AutoMachine {
         self.len = (self.len + 1).min(cap);
     }
 
-    /// PV amplitude and travel of the newest `n` remembered samples.
-    fn measure_history(&self, n: usize) -> Measure {
+    /// Amplitudes and travel of the newest `n` remembered samples, for a trial at period
+    /// `period_s`. Sets up the judge's low-pass and runs it over the whole history (started at
+    /// its mean), so it is warm when the measured span begins and it continues, in the same
+    /// state, into the settling time. O(history), once per trial.
+    fn measure_history(&mut self, n: usize, period_s: f64) -> Measure {
         let cap = self.hist_e.len();
         let n = n.min(self.len);
-        let start = (self.head + cap - n) % cap;
+        let first = (self.head + cap - self.len) % cap;
+        let mut mean = Welford::EMPTY;
+        for i in 0..self.len {
+            mean.push(i as u64 + 1, self.hist_e[(first + i) % cap]);
+        }
+        self.lp = LowPass::new(self.cfg.lowpass_corner, period_s, self.h, mean.mean);
         let mut acc = Acc::EMPTY;
-        for i in 0..n {
-            let j = (start + i) % cap;
-            acc.push(self.hist_e[j], self.hist_u[j]);
+        for i in 0..self.len {
+            let j = (first + i) % cap;
+            let low = self.lp.push(self.hist_e[j]);
+            if i >= self.len - n {
+                acc.push(self.hist_e[j], low, self.hist_u[j]);
+            }
         }
         acc.measure()
     }
@@ -613,6 +775,7 @@ impl AutoMachine {
                 Step::NONE
             }
             AutoState::Compensating => {
+                self.lp.push(e);
                 self.left = self.left.saturating_sub(1);
                 if self.left == 0 {
                     self.start_measuring();
@@ -621,7 +784,8 @@ impl AutoMachine {
                 Step::NONE
             }
             AutoState::Evaluating => {
-                self.acc.push(e, u);
+                let low = self.lp.push(e);
+                self.acc.push(e, low, u);
                 self.left = self.left.saturating_sub(1);
                 if self.acc.n >= self.eval_len {
                     return self.conclude();
@@ -645,16 +809,20 @@ impl AutoMachine {
         let before = self.before.unwrap_or(after);
         let reduced = after.pv_amp <= (1.0 - self.cfg.min_reduction) * before.pv_amp;
         let travel_ok = after.travel <= self.cfg.max_travel_ratio * before.travel;
+        // The cycle may fall while the compensator adds fast variability (its own PV ripple)
+        // that the low-pass does not see: the raw amplitude must not rise.
+        let raw_ok = after.pv_amp_raw <= before.pv_amp_raw;
         self.left = 0;
-        if reduced && travel_ok {
+        if reduced && travel_ok && raw_ok {
             self.state = AutoState::Kept;
             self.reason = AutoReason::Reduced;
             return Step::event(AutoEventKind::Kept);
         }
         self.reason = match (reduced, travel_ok) {
+            (true, true) => AutoReason::RawAmplitudeRose,
             (false, true) => AutoReason::TooLittleReduction,
             (true, false) => AutoReason::TravelBudgetExceeded,
-            _ => AutoReason::NoReductionAndTravelExceeded,
+            (false, false) => AutoReason::NoReductionAndTravelExceeded,
         };
         self.rejections += 1;
         self.reset_observation();
@@ -797,7 +965,7 @@ impl AutoMachine {
         // Confirmed: measure "before" over the same span the trial will be measured on.
         let span = self.samples(self.cfg.evaluate_periods * period).max(2);
         let span = span.min(self.len as u64);
-        self.before = Some(self.measure_history(span as usize));
+        self.before = Some(self.measure_history(span as usize, period));
         self.after = None;
         self.eval_len = span;
         self.period_s = Some(period);
@@ -861,6 +1029,8 @@ impl AutoMachine {
             period_s: self.period_s,
             pv_amp_before: self.before.map(|m| m.pv_amp),
             pv_amp_after: self.after.map(|m| m.pv_amp),
+            pv_amp_raw_before: self.before.map(|m| m.pv_amp_raw),
+            pv_amp_raw_after: self.after.map(|m| m.pv_amp_raw),
             travel_before: self.before.map(|m| m.travel),
             travel_after: self.after.map(|m| m.travel),
             params: self.params.clone(),
@@ -1121,7 +1291,14 @@ mod tests {
             (st.state, st.reason),
             (AutoState::Kept, AutoReason::Reduced)
         );
-        assert!((st.reduction().unwrap() - 0.5).abs() < 1e-9);
+        // The raw amplitude halves exactly; the cycle amplitude too, but for the low-pass's
+        // transient from the settling time's larger amplitude (time constant T/31 < 1 sample).
+        assert!((st.raw_reduction().unwrap() - 0.5).abs() < 1e-9);
+        assert!(
+            (st.reduction().unwrap() - 0.5).abs() < 0.02,
+            "{:?}",
+            st.reduction()
+        );
         assert!((st.travel_ratio().unwrap() - 5.0).abs() < 1e-9);
         // Kept is final: nothing else happens.
         assert!(feed(&mut m, 1000, 8.0, 0.2).is_empty());
@@ -1394,5 +1571,200 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    /// A slow noisy loop: T = 400 samples at h = 1 s, a window of 6 periods.
+    const SLOW_T: f64 = 400.0;
+
+    /// The test configuration with the default settling (2 periods) and measuring (4 periods).
+    fn slow_cfg(lowpass_corner: f64) -> AutoConfig {
+        AutoConfig {
+            window: 2400,
+            settle_periods: 2.0,
+            evaluate_periods: 4.0,
+            lowpass_corner,
+            ..cfg()
+        }
+    }
+
+    /// A noisy test signal: e = `cycle`·sin(2πk/SLOW_T) + `ripple`·sin(2πk/4) + `sigma`·white
+    /// noise, u stepping by 0.2 every sample. Returns the steps that carried an action or event.
+    struct Noisy {
+        k: u64,
+        noise: crate::sim::Noise,
+    }
+
+    impl Noisy {
+        fn new(seed: u64) -> Noisy {
+            Noisy {
+                k: 0,
+                noise: crate::sim::Noise::new(seed),
+            }
+        }
+
+        fn feed(
+            &mut self,
+            m: &mut AutoMachine,
+            n: usize,
+            (cycle, ripple, sigma): (f64, f64, f64),
+        ) -> Vec<Step> {
+            let mut out = Vec::new();
+            for _ in 0..n {
+                self.k += 1;
+                let k = self.k as f64;
+                let e = cycle * (std::f64::consts::TAU * k / SLOW_T).sin()
+                    + ripple * (std::f64::consts::TAU * k / 4.0).sin()
+                    + sigma * self.noise.gaussian();
+                let u = 50.0 + if self.k.is_multiple_of(2) { 0.0 } else { 0.2 };
+                let s = m.on_sample(e, u);
+                if s != Step::NONE {
+                    out.push(s);
+                }
+            }
+            out
+        }
+
+        /// Fills 3000 samples of `sig` and confirms stiction at SLOW_T three times.
+        fn switch_on(&mut self, m: &mut AutoMachine, sig: (f64, f64, f64)) {
+            self.feed(m, 3000, sig);
+            for i in 0..3 {
+                assert!(m.wants_assessment());
+                let s = m.on_assessment(&at_window(stiction(SLOW_T, 4.0), 3000));
+                assert_eq!(matches!(s.action, Action::SwitchOn(_)), i == 2, "{i}");
+                if i < 2 {
+                    self.feed(m, 10, sig);
+                }
+            }
+            assert_eq!(m.state(), AutoState::Compensating);
+        }
+    }
+
+    #[test]
+    fn the_cycle_amplitude_tracks_a_sine_under_noise_the_raw_one_does_not() {
+        // A sine of amplitude A = 1 at T = 400 h plus white noise σ = A and 1.5 A, over the
+        // default 4 periods of "before", 20 noise seeds each. The low-passed amplitude reads A
+        // within 10 % (σ = A) and 15 % (σ = 1.5 A) in every seed, and within 5 % on average (what
+        // is left: the noise inside the pass band, σ × 0.14 at this T, and its projection on the
+        // cycle, ≈ σ·√(2/N)); the raw √2·σ reads √(1 + 2σ²) = 1.73 and 2.35.
+        for (sigma, tol) in [(1.0, 0.10), (1.5, 0.15)] {
+            let (mut low_sum, mut raw_sum) = (0.0, 0.0);
+            for seed in 0..20 {
+                let mut m = AutoMachine::new(&slow_cfg(5.0), 1.0, 0);
+                Noisy::new(seed).switch_on(&mut m, (1.0, 0.0, sigma));
+                let st = m.status();
+                let (low, raw) = (st.pv_amp_before.unwrap(), st.pv_amp_raw_before.unwrap());
+                assert!(
+                    (low - 1.0).abs() <= tol,
+                    "σ {sigma}, seed {seed}: cycle amplitude {low}"
+                );
+                assert!(raw >= 1.6, "σ {sigma}, seed {seed}: raw {raw}");
+                low_sum += low;
+                raw_sum += raw;
+            }
+            let (low, raw) = (low_sum / 20.0, raw_sum / 20.0);
+            assert!(
+                (low - 1.0).abs() <= 0.05,
+                "σ {sigma}: mean cycle amplitude {low}"
+            );
+            let want = (1.0f64 + 2.0 * sigma * sigma).sqrt();
+            assert!(
+                (raw / want - 1.0).abs() <= 0.02,
+                "σ {sigma}: mean raw {raw}"
+            );
+        }
+        // Without noise both read the amplitude (the gain at T is divided out).
+        let mut m = AutoMachine::new(&slow_cfg(5.0), 1.0, 0);
+        Noisy::new(5).switch_on(&mut m, (2.0, 0.0, 0.0));
+        let st = m.status();
+        assert!((st.pv_amp_before.unwrap() - 2.0).abs() < 1e-3, "{st:?}");
+        assert!((st.pv_amp_raw_before.unwrap() - 2.0).abs() < 1e-3, "{st:?}");
+    }
+
+    #[test]
+    fn a_trial_that_halves_the_cycle_under_heavy_noise_is_kept() {
+        // Cycle 1 → 0.5 under noise σ = 1: the cycle amplitude halves, the raw one falls only
+        // from √3 to √2.25 (−13 %).
+        let run = |corner: f64| {
+            let mut m = AutoMachine::new(&slow_cfg(corner), 1.0, 0);
+            let mut sig = Noisy::new(11);
+            sig.switch_on(&mut m, (1.0, 0.0, 1.0));
+            // Settling: 2 periods; measuring: 4 periods.
+            assert_eq!(
+                sig.feed(&mut m, 800, (0.5, 0.0, 1.0)),
+                vec![Step::event(AutoEventKind::Measuring)]
+            );
+            let s = sig.feed(&mut m, 1600, (0.5, 0.0, 1.0));
+            assert_eq!(s.len(), 1, "{s:?}");
+            m.status()
+        };
+        let st = run(5.0);
+        assert_eq!(
+            (st.state, st.reason),
+            (AutoState::Kept, AutoReason::Reduced),
+            "{st:?}"
+        );
+        let r = st.reduction().unwrap();
+        assert!((0.4..=0.6).contains(&r), "cycle reduction {r}");
+        let raw = st.raw_reduction().unwrap();
+        assert!((0.0..0.2).contains(&raw), "raw reduction {raw}");
+        // The raw judge of before (lowpass_corner = 0) rejects the same trial.
+        let st = run(0.0);
+        assert_eq!(
+            (st.state, st.reason),
+            (AutoState::Backoff, AutoReason::TooLittleReduction),
+            "{st:?}"
+        );
+        assert_eq!(st.pv_amp_before, st.pv_amp_raw_before);
+    }
+
+    #[test]
+    fn a_trial_that_adds_fast_variability_is_rejected_although_the_cycle_falls() {
+        // The slow cycle halves (1 → 0.5), but the compensator adds a ripple of amplitude 1.5 at
+        // a period of 4 samples (the low-pass keeps 0.2 % of it): the raw amplitude rises.
+        let mut m = AutoMachine::new(&slow_cfg(5.0), 1.0, 0);
+        let mut sig = Noisy::new(21);
+        sig.switch_on(&mut m, (1.0, 0.0, 0.1));
+        sig.feed(&mut m, 800, (0.5, 1.5, 0.1));
+        let s = sig.feed(&mut m, 1600, (0.5, 1.5, 0.1));
+        assert_eq!(s.len(), 1, "{s:?}");
+        assert_eq!(s[0].action, Action::SwitchOff);
+        let st = m.status();
+        assert_eq!(
+            (st.state, st.reason),
+            (AutoState::Backoff, AutoReason::RawAmplitudeRose),
+            "{st:?}"
+        );
+        let r = st.reduction().unwrap();
+        assert!((0.4..=0.6).contains(&r), "the cycle fell: {r}");
+        assert!(st.raw_reduction().unwrap() < -0.3, "{st:?}");
+        assert_eq!(AutoReason::RawAmplitudeRose.name(), "raw_amplitude_rose");
+    }
+
+    #[test]
+    fn amplitudes_of_a_recorded_signal_match_the_trials_before() {
+        // The same filter, warm-up and span as measure_history.
+        let mut m = AutoMachine::new(&slow_cfg(5.0), 1.0, 0);
+        let mut sig = Noisy::new(31);
+        let mut x = Vec::new();
+        for _ in 0..3000 {
+            sig.k += 1;
+            let k = sig.k as f64;
+            let e = (std::f64::consts::TAU * k / SLOW_T).sin() + sig.noise.gaussian();
+            x.push(e);
+            m.on_sample(e, 50.0);
+        }
+        for _ in 0..3 {
+            m.on_assessment(&at_window(stiction(SLOW_T, 4.0), 3000));
+        }
+        let st = m.status();
+        let (low, raw) = amplitudes(&x, 3000 - 1600, 5.0, SLOW_T, 1.0);
+        assert!(
+            (low - st.pv_amp_before.unwrap()).abs() < 1e-12,
+            "{low} {st:?}"
+        );
+        assert!(
+            (raw - st.pv_amp_raw_before.unwrap()).abs() < 1e-12,
+            "{raw} {st:?}"
+        );
     }
 }

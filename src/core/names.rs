@@ -87,6 +87,7 @@ mod tests {
             TooLittleReduction,
             TravelBudgetExceeded,
             NoReductionAndTravelExceeded,
+            RawAmplitudeRose,
             InputInterrupted,
             OperatorOverride,
         );

@@ -65,13 +65,13 @@ pub struct PlantOutput {
 
 /// Deterministic white Gaussian noise (SplitMix64 + Box–Muller), allocation-free.
 #[derive(Debug, Clone)]
-struct Noise {
+pub(crate) struct Noise {
     state: u64,
     spare: Option<f64>,
 }
 
 impl Noise {
-    fn new(seed: u64) -> Self {
+    pub(crate) fn new(seed: u64) -> Self {
         Noise {
             state: seed,
             spare: None,
@@ -90,7 +90,7 @@ impl Noise {
         ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
     }
 
-    fn gaussian(&mut self) -> f64 {
+    pub(crate) fn gaussian(&mut self) -> f64 {
         if let Some(s) = self.spare.take() {
             return s;
         }

@@ -73,6 +73,11 @@ pub struct AutoConfig {
     /// Keep only if command travel per sample with compensation ≤ this × travel per sample before.
     #[serde(default = "default_max_travel_ratio")]
     pub max_travel_ratio: f64,
+    /// Corner of the low-pass the trial's judge applies to the control error before it measures
+    /// the cycle amplitude, in multiples of 1/T (T: the confirmed period); 0 judges the raw
+    /// √2·σ as before (docs/auto.md, "Keeping or dropping").
+    #[serde(default = "default_lowpass_corner")]
+    pub lowpass_corner: f64,
     /// Largest compensation amplitude auto mode applies, % (derived amplitudes are clipped to it).
     #[serde(default = "default_max_amplitude")]
     pub max_amplitude: f64,
@@ -114,6 +119,9 @@ fn default_min_reduction() -> f64 {
 fn default_max_travel_ratio() -> f64 {
     10.0
 }
+fn default_lowpass_corner() -> f64 {
+    AUTO_DEFAULT_LOWPASS_CORNER
+}
 fn default_max_amplitude() -> f64 {
     10.0
 }
@@ -140,6 +148,7 @@ impl Default for AutoConfig {
             evaluate_periods: default_evaluate_periods(),
             min_reduction: default_min_reduction(),
             max_travel_ratio: default_max_travel_ratio(),
+            lowpass_corner: default_lowpass_corner(),
             max_amplitude: default_max_amplitude(),
             backoff_s: default_backoff_s(),
             max_rejections: default_max_rejections(),
@@ -158,6 +167,12 @@ impl AutoConfig {
 
 /// Default largest diagnosis window, samples: 5 periods of a 2000 s cycle at h = 1 s.
 pub const AUTO_DEFAULT_MAX_WINDOW: u32 = 10_000;
+
+/// Default corner of the judge's low-pass, × 1/T (docs/auto.md: a sine at T keeps 96 % of its
+/// amplitude, one at T/2 90 % of that, white noise σ about 13 % at T = 483 h).
+pub const AUTO_DEFAULT_LOWPASS_CORNER: f64 = 5.0;
+/// Largest corner of the judge's low-pass, × 1/T.
+pub const AUTO_MAX_LOWPASS_CORNER: f64 = 1000.0;
 
 /// Smallest diagnosis window, samples.
 pub const AUTO_MIN_WINDOW: u32 = 128;
@@ -277,6 +292,19 @@ fn validate_auto_trial(a: &AutoConfig, prefix: &str) -> Result<(), Invalid> {
         },
     )?;
     check(
+        a.lowpass_corner == 0.0
+            || (a.lowpass_corner.is_finite()
+                && (1.0..=AUTO_MAX_LOWPASS_CORNER).contains(&a.lowpass_corner)),
+        &key("lowpass_corner"),
+        || {
+            format!(
+                "must be 0 (judge the raw amplitude) or between 1 and {AUTO_MAX_LOWPASS_CORNER} \
+                 times 1/T, got {}",
+                a.lowpass_corner
+            )
+        },
+    )?;
+    check(
         a.max_amplitude.is_finite() && a.max_amplitude > 0.0,
         &key("max_amplitude"),
         || format!("must be > 0 % of span, got {}", a.max_amplitude),
@@ -341,13 +369,14 @@ mod tests {
             (0.2, 10.0, 10.0)
         );
         assert_eq!((a.backoff_s, a.max_rejections), (3600.0, 3));
+        assert_eq!(a.lowpass_corner, 5.0);
         // Inline form and every key.
         let c: DaemonConfig = parse(
             "[[loop]]\nid = 1\nauto = { apply = \"sinusoid\", loop_type = \"integrating\", window = 600, \
              max_window = 2400, window_periods = 4, \
              assess_every = 50, confirm = 2, period_tolerance = 0.1, settle_periods = 1, \
-             evaluate_periods = 3, min_reduction = 0.3, max_travel_ratio = 20, max_amplitude = 5, \
-             backoff_s = 60, max_rejections = 1 }\n",
+             evaluate_periods = 3, min_reduction = 0.3, max_travel_ratio = 20, lowpass_corner = 0, \
+             max_amplitude = 5, backoff_s = 60, max_rejections = 1 }\n",
             "t",
         )
         .unwrap();
@@ -355,6 +384,7 @@ mod tests {
         assert_eq!(a.apply, AutoApply::Sinusoid);
         assert_eq!(a.loop_type, LoopType::Integrating);
         assert_eq!((a.window, a.max_rejections), (600, 1));
+        assert_eq!(a.lowpass_corner, 0.0, "0: the raw judge");
         assert_eq!((a.max_window(), a.window_periods), (2400, 4.0));
         // Without the table there is no auto mode.
         let c: DaemonConfig = parse("[[loop]]\nid = 1\n", "t").unwrap();
@@ -385,6 +415,10 @@ mod tests {
             ("min_reduction = -0.1", "loop[0].auto.min_reduction"),
             ("max_travel_ratio = 0", "loop[0].auto.max_travel_ratio"),
             ("max_travel_ratio = nan", "loop[0].auto.max_travel_ratio"),
+            ("lowpass_corner = 0.5", "loop[0].auto.lowpass_corner"),
+            ("lowpass_corner = -1", "loop[0].auto.lowpass_corner"),
+            ("lowpass_corner = 2000", "loop[0].auto.lowpass_corner"),
+            ("lowpass_corner = nan", "loop[0].auto.lowpass_corner"),
             ("max_amplitude = 0", "loop[0].auto.max_amplitude"),
             ("max_amplitude = 150", "loop[0].auto.max_amplitude"),
             ("backoff_s = -1", "loop[0].auto.backoff_s"),
