@@ -551,12 +551,12 @@ mod closed_loop {
             let a = r.status[1].auto.as_ref().unwrap();
             let (tail, twin) = (&r.pv[1][n - 4000..], &r.pv[0][n - 4000..]);
             eprintln!(
-                "{name}: {:?} ({:?}) trials {} T {:?} s params {:?}: auto PV amp {:.3?} -> {:.3?}, \
-                 travel x{:.2?}; last 4000 samples sqrt2*sigma {:.3} against {:.3} uncompensated, \
+                "{name}: {:?} ({:?}) trials {} T {:?} s params {:?}: auto PV amp {:.3?} -> {:.3?} \
+                 (raw {:.3?} -> {:.3?}), travel x{:.2?}; last 4000 samples sqrt2*sigma {:.3} against {:.3} uncompensated, \
                  smoothed half peak-to-peak {:.3} against {:.3}; window {:?}, no_oscillation {:?}",
                 a.state, a.reason, a.trials, a.period_s.map(f64::round), a.params,
-                a.pv_amp_before, a.pv_amp_after, a.travel_ratio(),
-                rms(tail), rms(twin), smooth_amp(tail), smooth_amp(twin),
+                a.pv_amp_before, a.pv_amp_after, a.pv_amp_raw_before, a.pv_amp_raw_after,
+                a.travel_ratio(), rms(tail), rms(twin), smooth_amp(tail), smooth_amp(twin),
                 a.window, a.no_oscillation
             );
             if expect == Kept {

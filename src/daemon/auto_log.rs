@@ -101,10 +101,13 @@ pub fn log_event(ev: &AutoEvent) {
             pv_amp_before = f(st.pv_amp_before),
             pv_amp_after = f(st.pv_amp_after),
             reduction = f(st.reduction()),
+            pv_amp_raw_before = f(st.pv_amp_raw_before),
+            pv_amp_raw_after = f(st.pv_amp_raw_after),
+            raw_reduction = f(st.raw_reduction()),
             travel_before = f(st.travel_before),
             travel_after = f(st.travel_after),
             travel_ratio = f(st.travel_ratio()),
-            "auto: compensation kept: PV amplitude reduced within the travel budget"
+            "auto: compensation kept: cycle amplitude reduced within the travel budget"
         ),
         AutoEventKind::Rejected => warn!(
             loop_id,
@@ -115,6 +118,9 @@ pub fn log_event(ev: &AutoEvent) {
             pv_amp_before = f(st.pv_amp_before),
             pv_amp_after = f(st.pv_amp_after),
             reduction = f(st.reduction()),
+            pv_amp_raw_before = f(st.pv_amp_raw_before),
+            pv_amp_raw_after = f(st.pv_amp_raw_after),
+            raw_reduction = f(st.raw_reduction()),
             travel_before = f(st.travel_before),
             travel_after = f(st.travel_after),
             travel_ratio = f(st.travel_ratio()),
@@ -227,6 +233,7 @@ fn log_switched_on(ev: &AutoEvent, x: EvidenceFields) {
         pulse_interval,
         omega,
         pv_amp_before = f(st.pv_amp_before),
+        pv_amp_raw_before = f(st.pv_amp_raw_before),
         travel_before = f(st.travel_before),
         trial = st.trials,
         "auto: stiction confirmed; compensation switched on"

@@ -538,9 +538,11 @@ fn format_auto(l: &LoopStatus, a: &AutoStatus) -> String {
     }
     if finite(a.pv_amp_before).is_some() {
         line.push_str(&format!(
-            "  PV amp {} -> {}  travel {} -> {} %/sample",
+            "  PV amp {} -> {} (raw {} -> {})  travel {} -> {} %/sample",
             opt(a.pv_amp_before, 3),
             opt(a.pv_amp_after, 3),
+            opt(a.pv_amp_raw_before, 3),
+            opt(a.pv_amp_raw_after, 3),
             opt(a.travel_before, 3),
             opt(a.travel_after, 3)
         ));
