@@ -182,20 +182,82 @@ fn last_switch_on(log: &str, id: u32) -> Option<usize> {
         .next_back()
 }
 
-/// A sticky loop was compensated and kept: auto mode's own before/after fell by ≥ 20 % within the
-/// travel budget, and the plant's PV (√2·σ from its CSV) after the kept trial's settling time is
-/// ≥ 20 % below the uncompensated twin's over the same samples (same plant, same noise).
+/// The judge's amplitudes of column `col` of `rows[from..]` for a cycle of `period` s at h = 1 s:
+/// (cycle amplitude after the default `[loop.auto]` low-pass, raw √2·σ); the low-pass is warmed
+/// up over `rows[..from]` (`stictiond::auto_machine::amplitudes`, docs/auto.md).
+fn judge_amps(rows: &[Vec<f64>], col: usize, from: usize, period: f64) -> (f64, f64) {
+    let x: Vec<f64> = rows.iter().map(|r| r[col]).collect();
+    stictiond::auto_machine::amplitudes(
+        &x,
+        from,
+        stictiond::config::AUTO_DEFAULT_LOWPASS_CORNER,
+        period,
+        1.0,
+    )
+}
+
+/// One line with auto mode's own numbers of a loop: state, reason, trials, the last trial's
+/// before/after (cycle amplitude and raw √2·σ of SP − PV) and travel ratio.
+fn auto_summary(tag: &str, a: &serde_json::Value) -> String {
+    let g = |k: &str| a[k].as_f64().map_or("-".into(), |x| format!("{x:.3}"));
+    let ratio = match (a["travel_after"].as_f64(), a["travel_before"].as_f64()) {
+        (Some(x), Some(b)) if b > 0.0 => format!("x{:.2}", x / b),
+        _ => "-".into(),
+    };
+    format!(
+        "{tag}: auto {} ({}), trials {}, rejections {}, T {} s; auto's judge: cycle amp {} -> {}, \
+         raw {} -> {}, travel {} -> {} ({ratio})",
+        a["state"],
+        a["reason"],
+        a["trials"],
+        a["rejections"],
+        g("period_s"),
+        g("pv_amp_before"),
+        g("pv_amp_after"),
+        g("pv_amp_raw_before"),
+        g("pv_amp_raw_after"),
+        g("travel_before"),
+        g("travel_after"),
+    )
+}
+
+/// A sticky loop was compensated and kept: auto mode's own cycle amplitude (the low-passed
+/// measure it judges on) fell by ≥ 20 % within the travel budget and its raw √2·σ did not rise,
+/// and the plant's PV after the kept trial's settling time has a cycle amplitude (the same
+/// low-passed measure, from the plant's CSV) ≥ 20 % below the uncompensated twin's over the same
+/// samples (same plant, same noise). The raw √2·σ of both PVs is printed beside it, not asserted.
 fn assert_compensated(c: &Case, s: &serde_json::Value, run: &Run, log: &str) {
     let id = c.id + 1;
     let a = &loop_by_id(s, id)["auto"];
+    eprintln!("{}", auto_summary(c.tag, a));
+    // The last trial's measuring span (after 2 periods of settling, 4 periods), in the plant's
+    // PV against the twin's: the cross-check of auto mode's own judge, kept or not.
+    if let (Some(on), Some(t)) = (last_switch_on(log, id), a["period_s"].as_f64()) {
+        let (from, to) = (on + (2.0 * t) as usize, on + (6.0 * t) as usize);
+        let (rows, twin) = (&run.rows[&id], &run.rows[&c.id]);
+        if to <= rows.len() {
+            let (p, pr) = judge_amps(&rows[..to], col::PV, from, t);
+            let (w, wr) = judge_amps(&twin[..to], col::PV, from, t);
+            eprintln!(
+                "{}: last trial's measuring span {from}..{to}: plant PV cycle amp {p:.3} against \
+                 {w:.3} for the twin ({:+.0} %), raw {pr:.3} against {wr:.3} ({:+.0} %)",
+                c.tag,
+                100.0 * (p / w - 1.0),
+                100.0 * (pr / wr - 1.0)
+            );
+        }
+    }
     assert_eq!(a["state"], "kept", "{}: {a:#}", c.tag);
     assert_eq!(a["reason"], "reduced", "{}", c.tag);
-    let (before, after) = (
-        a["pv_amp_before"].as_f64().unwrap(),
-        a["pv_amp_after"].as_f64().unwrap(),
-    );
+    let num = |k: &str| a[k].as_f64().unwrap();
+    let (before, after) = (num("pv_amp_before"), num("pv_amp_after"));
     assert!(after <= 0.8 * before, "{}: {before} -> {after}", c.tag);
-    let ratio = a["travel_after"].as_f64().unwrap() / a["travel_before"].as_f64().unwrap();
+    assert!(
+        num("pv_amp_raw_after") <= num("pv_amp_raw_before"),
+        "{}: raw {a:#}",
+        c.tag
+    );
+    let ratio = num("travel_after") / num("travel_before");
     assert!(ratio <= 10.0, "{}: travel ratio {ratio}", c.tag);
     let (rows, twin) = (&run.rows[&id], &run.rows[&c.id]);
     assert_eq!(rows.len() as u64, SAMPLES, "{}", c.tag);
@@ -215,7 +277,7 @@ fn assert_compensated(c: &Case, s: &serde_json::Value, run: &Run, log: &str) {
         "{}: bumpless ({max_step} > {amp})",
         c.tag
     );
-    let period = a["period_s"].as_f64().unwrap();
+    let period = num("period_s");
     let on = last_switch_on(log, id).expect("a switch-on line");
     let from = on + (2.0 * period) as usize;
     assert!(
@@ -223,22 +285,24 @@ fn assert_compensated(c: &Case, s: &serde_json::Value, run: &Run, log: &str) {
         "{}: one period after settling",
         c.tag
     );
-    let (pv, pv_twin) = (
-        rms_amp(&rows[from..], col::PV),
-        rms_amp(&twin[from..], col::PV),
+    let (pv, pv_raw) = judge_amps(rows, col::PV, from, period);
+    let (pv_twin, pv_twin_raw) = judge_amps(twin, col::PV, from, period);
+    assert!(
+        (pv_raw - rms_amp(&rows[from..], col::PV)).abs() < 1e-9,
+        "the raw measure is sqrt2 sigma"
     );
     eprintln!(
-        "{}: T {period:.0} s, kept trial switched on at {on}, params {}, trials {}; \
-         PV amp (sqrt2 sigma, samples {from}..) {pv:.3} against {pv_twin:.3} uncompensated \
-         ({:+.0} %); auto before/after {before:.3} -> {after:.3}, travel x{ratio:.2}",
+        "{}: kept trial switched on at {on}, params {}; plant PV (samples {from}..) against the \
+         uncompensated twin: cycle amp {pv:.3} against {pv_twin:.3} ({:+.0} %), raw sqrt2 sigma \
+         {pv_raw:.3} against {pv_twin_raw:.3} ({:+.0} %)",
         c.tag,
         a["params"],
-        a["trials"],
-        100.0 * (pv / pv_twin - 1.0)
+        100.0 * (pv / pv_twin - 1.0),
+        100.0 * (pv_raw / pv_twin_raw - 1.0),
     );
     assert!(
         pv <= 0.8 * pv_twin,
-        "{}: plant PV {pv} against {pv_twin} uncompensated",
+        "{}: plant PV cycle amplitude {pv} against {pv_twin} uncompensated",
         c.tag
     );
 }
@@ -247,6 +311,7 @@ fn assert_compensated(c: &Case, s: &serde_json::Value, run: &Run, log: &str) {
 fn assert_left_alone(c: &Case, s: &serde_json::Value, run: &Run) {
     let l = loop_by_id(s, c.id);
     let a = &l["auto"];
+    eprintln!("{}", auto_summary(c.tag, a));
     assert_eq!(a["state"], "observing", "{}: {a:#}", c.tag);
     assert_eq!(a["trials"], 0, "{}", c.tag);
     assert_eq!(l["enabled"], false, "{}", c.tag);
@@ -295,6 +360,13 @@ fn linear(id: u32, tag: &'static str, shape: &str, amplitude: f64, period: f64) 
 
 fn check(cases: &[Case], tag: &str) {
     let (s, run, table, log) = run_cases(tag, cases);
+    // Every trial's decision, for the record (rejected trials leave only these lines).
+    for l in log
+        .lines()
+        .filter(|l| l.contains("trial rejected") || l.contains("compensation kept"))
+    {
+        eprintln!("{l}");
+    }
     for c in cases {
         if c.sticky {
             assert_compensated(c, &s, &run, &log);
@@ -375,9 +447,12 @@ fn auto_mode_compensates_the_kano_loop_of_issue_15() {
 }
 
 #[test]
-#[ignore = "fails: with the multi-peak gate (round 2) the noisy ~480 s cycle is confirmed once and \
-            one trial runs, but it is rejected (PV amplitude 0.617 -> 0.555, -10 %, travel 0.28 -> \
-            0.32 %/sample) and later windows say too few periods; docs/auto.md"]
+#[ignore = "fails: confirmed (T = 483 s), one trial (knocker a = 0.42), rejected by the \
+            low-passed judge: cycle amplitude 0.419 -> 0.341 (-19 % < 20 %), raw 0.617 -> 0.555, \
+            travel x1.14. Over that trial's span the uncompensated twin's PV has no cycle (cycle \
+            amplitude 0.063 against 0.342 compensated): with noise seed 7 the cycle is \
+            intermittent (the twin sits at the noise floor from ~4000 samples on), and later \
+            windows say too few periods; docs/auto.md"]
 fn auto_mode_compensates_the_noisy_choudhury_loop_of_issue_15() {
     // issue 15: Choudhury S = 3, J = 1 on K = 2, τ = 60 s, θ = 8 s, PI 0.8 / 60 s, noise 0.3,
     // T ≈ 350 s.
