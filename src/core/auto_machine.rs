@@ -57,9 +57,9 @@ pub enum AutoState {
     Observing,
     /// Compensation on; waiting `settle_periods` periods for the transient to pass.
     Compensating,
-    /// Compensation on; measuring PV amplitude and travel for `evaluate_periods` periods.
+    /// Compensation on; measuring amplitudes and travel for `evaluate_periods` periods.
     Evaluating,
-    /// Compensation on for good: it reduced the PV amplitude within the travel budget.
+    /// Compensation on for good: it reduced the cycle amplitude within the travel budget.
     Kept,
     /// Compensation off after a rejected trial; observing again after the back-off time.
     Backoff,
@@ -116,7 +116,7 @@ pub enum AutoReason {
     /// Kept: the cycle amplitude fell by at least `min_reduction`, the raw amplitude did not
     /// rise, and the travel stayed within budget.
     Reduced,
-    /// Rejected: the PV amplitude did not fall by `min_reduction`.
+    /// Rejected: the cycle amplitude did not fall by `min_reduction`.
     TooLittleReduction,
     /// Rejected: command travel exceeded `max_travel_ratio` × travel before.
     TravelBudgetExceeded,

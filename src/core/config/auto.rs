@@ -2,7 +2,7 @@
 //!
 //! The daemon watches the loop, and when a regular oscillation with a stiction verdict persists it
 //! switches on the configured compensator with parameters derived from the measurement, keeps it
-//! only if the PV amplitude fell enough within the valve-travel budget, and otherwise switches it
+//! only if the cycle amplitude fell enough within the valve-travel budget, and otherwise switches it
 //! off again and backs off.
 
 use super::{check, Invalid};
@@ -67,7 +67,8 @@ pub struct AutoConfig {
     /// Oscillation periods measured before switch-on and after settling.
     #[serde(default = "default_evaluate_periods")]
     pub evaluate_periods: f64,
-    /// Keep only if the PV amplitude fell by at least this fraction (0 ≤ x < 1).
+    /// Keep only if the cycle amplitude (the control error low-passed, see `lowpass_corner`) fell
+    /// by at least this fraction (0 ≤ x < 1); the raw amplitude must not rise either.
     #[serde(default = "default_min_reduction")]
     pub min_reduction: f64,
     /// Keep only if command travel per sample with compensation ≤ this × travel per sample before.
@@ -276,7 +277,7 @@ fn validate_auto_trial(a: &AutoConfig, prefix: &str) -> Result<(), Invalid> {
         &key("min_reduction"),
         || {
             format!(
-                "must be a fraction in [0, 1) of the PV amplitude, got {}",
+                "must be a fraction in [0, 1) of the cycle amplitude, got {}",
                 a.min_reduction
             )
         },
