@@ -460,6 +460,18 @@ fn daemon_settings_at_and_just_over_their_limits() {
             "loop[0].auto.max_travel_ratio",
             "at most 1000000",
         ),
+        (
+            "auto = { lowpass_corner = 1000 }",
+            "auto = { lowpass_corner = 1001 }",
+            "loop[0].auto.lowpass_corner",
+            "between 1 and 1000 times 1/T",
+        ),
+        (
+            "auto = { lowpass_corner = 0 }",
+            "auto = { lowpass_corner = 0.9 }",
+            "loop[0].auto.lowpass_corner",
+            "must be 0 (judge the raw amplitude)",
+        ),
     ] {
         assert_accepted(STICTIOND, &daemon_toml("", "", 1, ok), ok);
         assert_refused(STICTIOND, "run", &daemon_toml("", "", 1, bad), key, reason);
