@@ -378,22 +378,24 @@ fn check(cases: &[Case], tag: &str) {
     assert_eq!(auto_lines, cases.len(), "{table}");
 }
 
+/// Choudhury S = 4, J = 2 on K = 2, τ = 60 s, θ = 8 s, PI 0.4 / 120 s: T ≈ 900 s.
+fn choudhury_slow() -> Case {
+    plant(
+        20,
+        "choudhury-slow",
+        "choudhury",
+        (4.0, 2.0),
+        (2.0, 60.0, 8.0),
+        (0.4, 120.0),
+        0.1,
+        1.0,
+    )
+}
+
 #[test]
-#[ignore = "regressed with the round-3 boosted trees: the T = 956 s Choudhury loop's first trial (knocker a = 0.07) is rejected and the second is still measuring at the end of the 15 000 samples; the 600 s square-wave linear loop gets one trial (rejected, f_k != 0); docs/diagnosis.md round 3"]
-fn auto_mode_compensates_slow_sticky_loops_and_leaves_slow_disturbances_alone() {
+fn auto_mode_compensates_slow_he_loops_and_leaves_a_slow_sine_alone() {
     check(
         &[
-            // Choudhury S = 4, J = 2 on K = 2, τ = 60 s, θ = 8 s, PI 0.4 / 120 s: T ≈ 900 s.
-            plant(
-                20,
-                "choudhury-slow",
-                "choudhury",
-                (4.0, 2.0),
-                (2.0, 60.0, 8.0),
-                (0.4, 120.0),
-                0.1,
-                1.0,
-            ),
             // He S = 5, J = 2, T ≈ 500 s.
             plant(
                 30,
@@ -416,11 +418,26 @@ fn auto_mode_compensates_slow_sticky_loops_and_leaves_slow_disturbances_alone() 
                 0.1,
                 1.0,
             ),
-            // Linear valves, external disturbances on PV: a 400 s sinusoid, a 600 s square wave.
+            // Linear valve, external disturbance on PV: a 400 s sinusoid.
             linear(50, "sine", "sine", 2.0, 400.0),
-            linear(60, "square", "square", 1.0, 600.0),
         ],
         "slow",
+    );
+}
+
+#[test]
+#[ignore = "regressed with the round-3 boosted trees (passed with the round-2 logistic): the T = 956 s \
+            Choudhury loop's first trial (knocker a = 0.07) is rejected and the second is still \
+            measuring at the end of the 15 000 samples; the 600 s square-wave linear loop gets one \
+            trial (rejected, f_k != 0); docs/diagnosis.md round 3"]
+fn auto_mode_compensates_the_slow_choudhury_loop_and_leaves_a_slow_square_alone() {
+    check(
+        &[
+            choudhury_slow(),
+            // Linear valve, external disturbance on PV: a 600 s square wave.
+            linear(60, "square", "square", 1.0, 600.0),
+        ],
+        "slowsq",
     );
 }
 
