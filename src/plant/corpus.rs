@@ -748,22 +748,41 @@ pub const QUALITY_FEATURES: [usize; 5] = [9, 10, 11, 12, 13];
 /// does not reward oscillation quality is shipped.
 pub const QUALITY_TOLERANCE: f64 = 0.01;
 
+/// The oscillating rows of one loop type (`integrating` or not) as features and labels; with
+/// `masked` the [`QUALITY_FEATURES`] are held at 0.
+fn training_set(rows: &[&Row], integrating: bool, masked: bool) -> (Vec<Features>, Vec<bool>) {
+    rows.iter()
+        .filter(|r| (r.spec.loop_type == LoopType::Integrating) == integrating)
+        .filter_map(|r| {
+            r.features.map(|mut f| {
+                if masked {
+                    QUALITY_FEATURES.iter().for_each(|&i| f.0[i] = 0.0);
+                }
+                (f, r.spec.stiction)
+            })
+        })
+        .unzip()
+}
+
+/// Cross-validation fold `k` of 5 of the training rows (by index): (fitting rows, test rows).
+fn fold<'a>(train: &[&'a Row], k: u64) -> (Vec<&'a Row>, Vec<&'a Row>) {
+    train.iter().partition(|r| (r.spec.index / 5) % 5 != k)
+}
+
+/// Balanced accuracy of model `m` on `rows` (inconclusive = not stiction).
+fn score(m: &Model, rows: &[&Row]) -> f64 {
+    let mut c = Confusion::default();
+    for r in rows {
+        c.add(r.spec.stiction, verdict_of(m, r));
+    }
+    c.balanced_accuracy()
+}
+
 /// Fits the two regressions (self-regulating, integrating) on the oscillating rows given; with
 /// `masked` the [`QUALITY_FEATURES`] are held at 0 (weight 0, no contribution).
 pub fn fit(rows: &[&Row], l2: f64, p_no: f64, p_yes: f64, masked: bool) -> Model {
     let part = |int: bool| {
-        let (x, y): (Vec<Features>, Vec<bool>) = rows
-            .iter()
-            .filter(|r| (r.spec.loop_type == LoopType::Integrating) == int)
-            .filter_map(|r| {
-                r.features.map(|mut f| {
-                    if masked {
-                        QUALITY_FEATURES.iter().for_each(|&i| f.0[i] = 0.0);
-                    }
-                    (f, r.spec.stiction)
-                })
-            })
-            .unzip();
+        let (x, y) = training_set(rows, int, masked);
         Logistic::fit(&x, &y, l2)
     };
     Model {
@@ -804,14 +823,11 @@ pub fn cross_validate(train: &[&Row]) -> Vec<CvResult> {
         .map(|(masked, l2)| {
             let folds: Vec<f64> = (0..5u64)
                 .map(|k| {
-                    let (fit_rows, test_rows): (Vec<&Row>, Vec<&Row>) =
-                        train.iter().partition(|r| (r.spec.index / 5) % 5 != k);
-                    let m = fit(&fit_rows, l2, P_NO_STICTION, P_STICTION, masked);
-                    let mut c = Confusion::default();
-                    for r in test_rows {
-                        c.add(r.spec.stiction, verdict_of(&m, r));
-                    }
-                    c.balanced_accuracy()
+                    let (fit_rows, test_rows) = fold(train, k);
+                    score(
+                        &fit(&fit_rows, l2, P_NO_STICTION, P_STICTION, masked),
+                        &test_rows,
+                    )
                 })
                 .collect();
             let mean = folds.iter().sum::<f64>() / folds.len() as f64;
@@ -828,11 +844,7 @@ pub fn cross_validate(train: &[&Row]) -> Vec<CvResult> {
 /// Fits boosted trees (one ensemble per loop type) on the oscillating rows given (all features).
 pub fn fit_boosted(rows: &[&Row], params: &BoostParams, p_no: f64, p_yes: f64) -> Model {
     let part = |int: bool| {
-        let (x, y): (Vec<Features>, Vec<bool>) = rows
-            .iter()
-            .filter(|r| (r.spec.loop_type == LoopType::Integrating) == int)
-            .filter_map(|r| r.features.map(|f| (f, r.spec.stiction)))
-            .unzip();
+        let (x, y) = training_set(rows, int, false);
         boost::fit(&x, &y, params)
     };
     Model {
@@ -881,8 +893,7 @@ pub fn cross_validate_boosted(train: &[&Row]) -> Vec<BoostCv> {
     for depth in boost::DEPTHS {
         let mut folds = vec![Vec::new(); boost::ROUNDS.len()];
         for k in 0..5u64 {
-            let (fit_rows, test_rows): (Vec<&Row>, Vec<&Row>) =
-                train.iter().partition(|r| (r.spec.index / 5) % 5 != k);
+            let (fit_rows, test_rows) = fold(train, k);
             let full = fit_boosted(
                 &fit_rows,
                 &BoostParams::round3(depth, most),
@@ -890,12 +901,7 @@ pub fn cross_validate_boosted(train: &[&Row]) -> Vec<BoostCv> {
                 P_STICTION,
             );
             for (j, &rounds) in boost::ROUNDS.iter().enumerate() {
-                let m = truncated_model(&full, rounds);
-                let mut c = Confusion::default();
-                for r in &test_rows {
-                    c.add(r.spec.stiction, verdict_of(&m, r));
-                }
-                folds[j].push(c.balanced_accuracy());
+                folds[j].push(score(&truncated_model(&full, rounds), &test_rows));
             }
         }
         for (j, &rounds) in boost::ROUNDS.iter().enumerate() {

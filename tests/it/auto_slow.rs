@@ -378,20 +378,6 @@ fn check(cases: &[Case], tag: &str) {
     assert_eq!(auto_lines, cases.len(), "{table}");
 }
 
-/// Choudhury S = 4, J = 2 on K = 2, τ = 60 s, θ = 8 s, PI 0.4 / 120 s: T ≈ 900 s.
-fn choudhury_slow() -> Case {
-    plant(
-        20,
-        "choudhury-slow",
-        "choudhury",
-        (4.0, 2.0),
-        (2.0, 60.0, 8.0),
-        (0.4, 120.0),
-        0.1,
-        1.0,
-    )
-}
-
 #[test]
 fn auto_mode_compensates_slow_he_loops_and_leaves_a_slow_sine_alone() {
     check(
@@ -433,7 +419,17 @@ fn auto_mode_compensates_slow_he_loops_and_leaves_a_slow_sine_alone() {
 fn auto_mode_compensates_the_slow_choudhury_loop_and_leaves_a_slow_square_alone() {
     check(
         &[
-            choudhury_slow(),
+            // Choudhury S = 4, J = 2 on K = 2, τ = 60 s, θ = 8 s, PI 0.4 / 120 s: T ≈ 900 s.
+            plant(
+                20,
+                "choudhury-slow",
+                "choudhury",
+                (4.0, 2.0),
+                (2.0, 60.0, 8.0),
+                (0.4, 120.0),
+                0.1,
+                1.0,
+            ),
             // Linear valve, external disturbance on PV: a 600 s square wave.
             linear(60, "square", "square", 1.0, 600.0),
         ],

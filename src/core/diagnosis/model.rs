@@ -301,8 +301,8 @@ impl Model {
                 }
             }
         };
-        let self_regulating = classifier(f.self_regulating.clone())?;
-        let integrating = classifier(f.integrating.clone())?;
+        let self_regulating = classifier(f.self_regulating)?;
+        let integrating = classifier(f.integrating)?;
         if !(0.0 < f.p_no_stiction && f.p_no_stiction <= f.p_stiction && f.p_stiction < 1.0) {
             return Err(ModelError::Invalid(
                 "need 0 < p_no_stiction <= p_stiction < 1",
@@ -405,16 +405,8 @@ impl Tree {
             return (0.0, 0.0);
         };
         let mut n = root;
-        while n.left != 0 {
-            let f = n.feature as usize;
-            // Checked at load: children come after their parent and inside the tree.
-            let next = if x.0[f] <= n.threshold {
-                n.left
-            } else {
-                n.right
-            };
-            let c = &self.nodes[next as usize];
-            contributions[f] += c.value - n.value;
+        while let Some(c) = self.child(n, x) {
+            contributions[n.feature as usize] += c.value - n.value;
             n = c;
         }
         (root.value, n.value)
@@ -422,18 +414,27 @@ impl Tree {
 
     /// The leaf value for `x`.
     pub fn predict(&self, x: &Features) -> f64 {
-        let mut i = 0usize;
-        while let Some(n) = self.nodes.get(i) {
-            if n.left == 0 {
-                return n.value;
-            }
-            i = if x.0[n.feature as usize] <= n.threshold {
-                n.left
-            } else {
-                n.right
-            } as usize;
+        let Some(mut n) = self.nodes.first() else {
+            return 0.0;
+        };
+        while let Some(c) = self.child(n, x) {
+            n = c;
         }
-        0.0
+        n.value
+    }
+
+    /// The child of inner node `n` that `x` goes to (x ≤ threshold: left); `None` at a leaf.
+    /// Checked at load: children come after their parent and inside the tree.
+    fn child(&self, n: &Node, x: &Features) -> Option<&Node> {
+        if n.left == 0 {
+            return None;
+        }
+        let next = if x.0[n.feature as usize] <= n.threshold {
+            n.left
+        } else {
+            n.right
+        };
+        self.nodes.get(next as usize)
     }
 }
 
