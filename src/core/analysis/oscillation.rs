@@ -1126,4 +1126,147 @@ mod tests {
         assert_eq!(small.status().loads, 0);
         assert!(!small.status().alarm);
     }
+
+    /// One case of the period-read check set (issue 15 round 5, branch `fundamental`).
+    #[derive(Debug, Clone, Copy)]
+    struct PeriodCase {
+        shape: &'static str,
+        period: f64,
+        window: usize,
+        noise: f64,
+        seed: u64,
+    }
+
+    /// The error signal (SP − PV, amplitude 1) of a cycle of shape `shape` at phase `u` ∈ [0, 1).
+    fn cycle_shape(shape: &str, u: f64) -> f64 {
+        match shape {
+            "square" => {
+                if u < 0.5 {
+                    1.0
+                } else {
+                    -1.0
+                }
+            }
+            "triangle" => {
+                if u < 0.5 {
+                    4.0 * u - 1.0
+                } else {
+                    3.0 - 4.0 * u
+                }
+            }
+            // A sticky valve's OP: a slow ramp while the valve sticks, a fast return at the slip.
+            "sawtooth" => 2.0 * u - 1.0,
+            // A sticky self-regulating loop's PV: the valve jumps every half cycle and PV follows
+            // through a first-order lag of a tenth of the period (periodic steady state).
+            _ => {
+                let half_lag: f64 = 5.0; // (T/2)/τ with τ = T/10
+                let a = (1.0 - (-half_lag).exp()) / (1.0 + (-half_lag).exp());
+                let (v, sign) = if u < 0.5 { (u, 1.0) } else { (u - 0.5, -1.0) };
+                sign * (1.0 - (1.0 + a) * (-v * 10.0).exp())
+            }
+        }
+    }
+
+    /// The check set, declared before it was first run: 4 shapes (square, triangle, sawtooth
+    /// OP, lagged-square PV) × periods 200, 400, 600, 1000 s at h = 1 s × white Gaussian noise
+    /// σ = 0.2 and 0.5 (of an amplitude of 1) × windows of 1000 and 2048 samples × 3 records
+    /// (random start phase and noise) = 192 cases.
+    fn period_check_set() -> Vec<PeriodCase> {
+        let mut v = Vec::new();
+        let mut seed = 1;
+        for shape in ["square", "triangle", "sawtooth", "stick_slip"] {
+            for period in [200.0, 400.0, 600.0, 1000.0] {
+                for window in [1000, 2048] {
+                    for noise in [0.2, 0.5] {
+                        for _ in 0..3 {
+                            seed += 1;
+                            v.push(PeriodCase {
+                                shape,
+                                period,
+                                window,
+                                noise,
+                                seed,
+                            });
+                        }
+                    }
+                }
+            }
+        }
+        v
+    }
+
+    fn period_case_record(c: &PeriodCase) -> Vec<f64> {
+        let mut seed = c.seed * 7919;
+        let phase = lcg(&mut seed) + 0.5;
+        (0..c.window)
+            .map(|k| {
+                let u = (k as f64 / c.period + phase).fract();
+                cycle_shape(c.shape, u) + c.noise * gauss(&mut seed)
+            })
+            .collect()
+    }
+
+    /// How a case is counted (fixed before the first run): a window holding at least
+    /// [`MIN_RECORD_PERIODS`] periods (the gate cannot read a longer period, N/4 is the longest
+    /// it searches) is right iff it is called oscillating with a period within ±15 %; a shorter
+    /// window is right iff it is called not oscillating for too few periods. The second value
+    /// says whether a too-short window asked for at least 0.85·4·T samples (reported only).
+    fn period_read_is_right(c: &PeriodCase, d: &Detection) -> (bool, bool) {
+        if c.window as f64 >= MIN_RECORD_PERIODS * c.period {
+            let ok = d.oscillating
+                && d.regularity
+                    .is_some_and(|r| (r.period / c.period - 1.0).abs() <= 0.15);
+            (ok, false)
+        } else {
+            let ok = !d.oscillating && d.why_not == Some(NotOscillating::TooFewPeriods);
+            let asks = d
+                .samples_needed
+                .is_some_and(|s| s as f64 >= 0.85 * MIN_RECORD_PERIODS * c.period);
+            (ok, ok && asks)
+        }
+    }
+
+    /// Runs `detector` on the check set: per-case rightness, printed per group.
+    fn run_period_check_set(name: &str, detector: fn(&[f64]) -> Detection) -> Vec<bool> {
+        let cases = period_check_set();
+        let mut right = Vec::with_capacity(cases.len());
+        let mut asks = 0;
+        for group in cases.chunks(3) {
+            let mut line = String::new();
+            let mut g = 0;
+            for c in group {
+                let d = detector(&period_case_record(c));
+                let (ok, a) = period_read_is_right(c, &d);
+                g += ok as usize;
+                asks += a as usize;
+                right.push(ok);
+                line.push_str(&format!(
+                    " [{} T {:.0} {:?}]",
+                    if d.oscillating { "osc" } else { "not" },
+                    d.regularity.map_or(f64::NAN, |r| r.period),
+                    d.why_not.map(|w| w.name()),
+                ));
+            }
+            let c = group[0];
+            eprintln!(
+                "{name}: {:10} T {:4} N {:4} sigma {}: {g}/3{line}",
+                c.shape, c.period, c.window, c.noise
+            );
+        }
+        let total = right.iter().filter(|&&r| r).count();
+        eprintln!(
+            "{name}: period read right in {total} of {} cases; too-short windows asking for >= 0.85*4T samples: {asks}",
+            right.len()
+        );
+        right
+    }
+
+    #[test]
+    fn period_check_set_main_gate() {
+        // Main's gate (5b9f383) read 188 of the 192 right when the set was first run; the
+        // floor pins that measurement (docs/diagnosis.md, round 5, branch `fundamental`).
+        let right = run_period_check_set("main", detect_on);
+        let total = right.iter().filter(|&&r| r).count();
+        assert!(total >= 188, "{total} of {}", right.len());
+    }
 }
