@@ -18,7 +18,7 @@
 //!   allocation), `assess` on demand (O(N log N), no allocation; buffers sized at construction).
 
 use super::signal::{
-    detrend_into, smooth_into, std_dev, zero_crossings, Correlator, Ring, SpectralPeak,
+    detrend_into, smooth_into, std_dev, zero_crossings, Correlator, Ring, SpectralPeak, Spectrum,
     HARMONIC_TOLERANCE,
 };
 use serde::Serialize;
@@ -748,11 +748,17 @@ pub const MAX_PEAKS: usize = 3;
 /// result (and `why_not`) is the dominant peak's. On return `acf` holds the band-filtered ACF of
 /// the reported peak. `acf` must hold `x.len()` values. No allocation.
 pub fn detect(x: &[f64], acf: &mut [f64], corr: &mut Correlator) -> Detection {
-    detect_with(x, acf, corr, SHIPPED_GATE)
+    detect_with(x, acf, corr, SHIPPED_GATE, SHIPPED_FUNDAMENTAL)
 }
 
 /// [`detect`] with gate `gate`.
-fn detect_with(x: &[f64], acf: &mut [f64], corr: &mut Correlator, gate: Gate) -> Detection {
+fn detect_with(
+    x: &[f64],
+    acf: &mut [f64],
+    corr: &mut Correlator,
+    gate: Gate,
+    fundamental: bool,
+) -> Detection {
     let n = x.len().min(corr.capacity());
     let mut d = Detection {
         peak: None,
@@ -781,6 +787,17 @@ fn detect_with(x: &[f64], acf: &mut [f64], corr: &mut Correlator, gate: Gate) ->
         let red = red_noise_test(corr, n, peak.period, BAND, MIN_DETECT_PERIOD, max_period);
         let c = judge(peak, regularity(&acf[..lags], n), red, n, rank, gate);
         if c.oscillating {
+            if fundamental {
+                let at = Harmonic {
+                    spec: &spec,
+                    k0,
+                    lags,
+                    max_period,
+                    rank,
+                    gate,
+                };
+                return fundamental_of(&x[..n], acf, corr, at, c);
+            }
             return c;
         }
         if rank == 0 {
@@ -792,6 +809,115 @@ fn detect_with(x: &[f64], acf: &mut [f64], corr: &mut Correlator, gate: Gate) ->
         let _ = corr.band_at(&spec, bins[0], BAND, &mut acf[..lags]);
     }
     d
+}
+
+/// Whether [`detect`] reads the period of a cycle whose chosen peak is the 2nd or 3rd harmonic
+/// of a lower one at the lower one ([`fundamental_of`]; issue 15 round 5, branch `fundamental`).
+const SHIPPED_FUNDAMENTAL: bool = true;
+
+/// Sub-harmonic orders [`fundamental_of`] tries, in this order (fixed a priori): a square or
+/// triangle wave's strongest harmonic is its 3rd, a sawtooth's its 2nd.
+pub const FUNDAMENTAL_ORDERS: [usize; 2] = [2, 3];
+
+/// The chosen peak [`fundamental_of`] looks under.
+struct Harmonic<'a> {
+    spec: &'a Spectrum,
+    k0: usize,
+    lags: usize,
+    max_period: f64,
+    rank: usize,
+    gate: Gate,
+}
+
+/// Largest unbiased autocorrelation `r(τ)·N/(N−τ)` of the biased normalised ACF `acf` (of `n`
+/// samples) at lags within ±[`HARMONIC_TOLERANCE`] of `lag` and at most `n`·(1 −
+/// 1/[`MIN_RECORD_PERIODS`]) (a quarter of the record overlaps). `None` if no lag qualifies.
+fn unbiased_acf_near(acf: &[f64], n: usize, lag: f64) -> Option<f64> {
+    let top = (n as f64 * (1.0 - 1.0 / MIN_RECORD_PERIODS)).floor() as usize;
+    let lo = ((lag * (1.0 - HARMONIC_TOLERANCE)).ceil() as usize).max(1);
+    let hi = ((lag * (1.0 + HARMONIC_TOLERANCE)).floor() as usize)
+        .min(top)
+        .min(acf.len().saturating_sub(1));
+    (lo <= hi).then(|| {
+        (lo..=hi)
+            .map(|k| acf[k] * n as f64 / (n - k) as f64)
+            .fold(f64::NEG_INFINITY, f64::max)
+    })
+}
+
+/// The cycle's fundamental under an oscillating detection `c` at period T₀ (Thornhill, Huang &
+/// Zhang 2003 treat the harmonics of one oscillation as one oscillation). For m in
+/// [`FUNDAMENTAL_ORDERS`], the cycle is read at m·T₀ if the record does not repeat one period
+/// T₀ later (the unbiased raw ACF of `x` stays ≤ 0 within ±[`HARMONIC_TOLERANCE`] of T₀: a square
+/// wave's is −1/3 at T/3, a sawtooth's −1/2 at T/2, a cycle at T₀ itself near 1) but does repeat
+/// m·T₀ later (there it reaches [`MIN_BAND_ACF`]), and the band around m·T₀ passes the same
+/// red-noise test ([`red_noise_test`], periods searched up to N). If m·T₀ lies in the searched
+/// range (≤ N/[`MIN_RECORD_PERIODS`]) it must also pass the gate itself ([`judge`] on its own
+/// band-filtered ACF), and is then the result; if it lies beyond, the record holds too few
+/// periods of the cycle: not oscillating, [`NotOscillating::TooFewPeriods`], with the samples
+/// [`MIN_RECORD_PERIODS`]·m·T₀ needs. Otherwise `c` stands. On return `acf` holds the
+/// band-filtered ACF of the reported peak. No allocation.
+fn fundamental_of(
+    x: &[f64],
+    acf: &mut [f64],
+    corr: &mut Correlator,
+    at: Harmonic,
+    c: Detection,
+) -> Detection {
+    let n = x.len();
+    let Some(t0) = c.regularity.map(|r| r.period) else {
+        return c;
+    };
+    let mut found = None;
+    if corr.acf(x, &mut acf[..n]) {
+        let repeats_at_t0 = unbiased_acf_near(&acf[..n], n, t0).is_none_or(|r| r > 0.0);
+        for m in FUNDAMENTAL_ORDERS {
+            if repeats_at_t0 {
+                break;
+            }
+            let tm = m as f64 * t0;
+            if !unbiased_acf_near(&acf[..n], n, tm).is_some_and(|r| r >= MIN_BAND_ACF) {
+                continue;
+            }
+            let red = red_noise_test(corr, n, tm, BAND, MIN_DETECT_PERIOD, n as f64);
+            if !red.is_some_and(|r| r.significant) {
+                continue;
+            }
+            found = Some((tm, red));
+            break;
+        }
+    }
+    let reported = |acf: &mut [f64], corr: &mut Correlator| {
+        let _ = corr.band_at(at.spec, at.k0, BAND, &mut acf[..at.lags]);
+    };
+    let Some((tm, red)) = found else {
+        reported(acf, corr);
+        return c;
+    };
+    if tm <= at.max_period {
+        let k = (at.k0 as f64 * t0 / tm).round() as usize;
+        if k >= 1 {
+            if let Some(peak) = corr.band_at(at.spec, k, BAND, &mut acf[..at.lags]) {
+                let red_m =
+                    red_noise_test(corr, n, peak.period, BAND, MIN_DETECT_PERIOD, at.max_period);
+                let reg = regularity(&acf[..at.lags], n);
+                let d = judge(peak, reg, red_m, n, at.rank, at.gate);
+                if d.oscillating {
+                    return d;
+                }
+            }
+        }
+        reported(acf, corr);
+        return c;
+    }
+    reported(acf, corr);
+    Detection {
+        oscillating: false,
+        why_not: Some(NotOscillating::TooFewPeriods),
+        samples_needed: Some(((MIN_RECORD_PERIODS * tm).ceil() as usize).max(n + 1)),
+        red_noise: red,
+        ..c
+    }
 }
 
 /// The verdict on one spectral peak and its band-filtered ACF's regularity.
@@ -991,7 +1117,7 @@ mod tests {
         detrend_into(x, &mut e);
         let mut acf = vec![0.0; x.len()];
         let mut corr = Correlator::new(x.len());
-        detect_with(&e, &mut acf, &mut corr, gate)
+        detect_with(&e, &mut acf, &mut corr, gate, SHIPPED_FUNDAMENTAL)
     }
 
     #[test]
@@ -1261,11 +1387,35 @@ mod tests {
         right
     }
 
+    fn detect_main_on(x: &[f64]) -> Detection {
+        let mut e = vec![0.0; x.len()];
+        detrend_into(x, &mut e);
+        let mut acf = vec![0.0; x.len()];
+        let mut corr = Correlator::new(x.len());
+        detect_with(&e, &mut acf, &mut corr, SHIPPED_GATE, false)
+    }
+
+    #[test]
+    fn period_check_set_fundamental_beats_main() {
+        // Round 5's rule (a): more cases right than main's gate, none main reads right wrong.
+        let main = run_period_check_set("main", detect_main_on);
+        let new = run_period_check_set("fundamental", detect_on);
+        let count = |v: &[bool]| v.iter().filter(|&&r| r).count();
+        let turned: Vec<usize> = (0..main.len()).filter(|&i| main[i] && !new[i]).collect();
+        eprintln!(
+            "check set: main {} / fundamental {} of {}; turned wrong: {turned:?}",
+            count(&main),
+            count(&new),
+            main.len()
+        );
+        assert!(count(&new) > count(&main) && turned.is_empty());
+    }
+
     #[test]
     fn period_check_set_main_gate() {
         // Main's gate (5b9f383) read 188 of the 192 right when the set was first run; the
         // floor pins that measurement (docs/diagnosis.md, round 5, branch `fundamental`).
-        let right = run_period_check_set("main", detect_on);
+        let right = run_period_check_set("main", detect_main_on);
         let total = right.iter().filter(|&&r| r).count();
         assert!(total >= 188, "{total} of {}", right.len());
     }
