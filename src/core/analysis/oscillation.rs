@@ -1282,6 +1282,14 @@ mod tests {
             }
             // A sticky valve's OP: a slow ramp while the valve sticks, a fast return at the slip.
             "sawtooth" => 2.0 * u - 1.0,
+            // The control error of a first-order closed loop (time constant τ_cl = T/10 or T/20)
+            // rejecting a square load at the process output: each half period it jumps to ±1 and
+            // decays as exp(−t/τ_cl) (round 5d; peak 1, periodic steady state).
+            "pulses_t10" | "pulses_t20" => {
+                let periods_per_tau = if shape == "pulses_t10" { 10.0 } else { 20.0 };
+                let (v, sign) = if u < 0.5 { (u, 1.0) } else { (u - 0.5, -1.0) };
+                sign * (-v * periods_per_tau).exp()
+            }
             // A sticky self-regulating loop's PV: the valve jumps every half cycle and PV follows
             // through a first-order lag of a tenth of the period (periodic steady state).
             _ => {
@@ -1293,14 +1301,29 @@ mod tests {
         }
     }
 
-    /// The check set, declared before it was first run: 4 shapes (square, triangle, sawtooth
-    /// OP, lagged-square PV) × periods 200, 400, 600, 1000 s at h = 1 s × white Gaussian noise
-    /// σ = 0.2 and 0.5 (of an amplitude of 1) × windows of 1000 and 2048 samples × 3 records
-    /// (random start phase and noise) = 192 cases.
-    fn period_check_set() -> Vec<PeriodCase> {
+    /// Round 5's shapes: square, triangle, sawtooth OP, lagged-square PV.
+    const PERIOD_SHAPES: [&str; 4] = ["square", "triangle", "sawtooth", "stick_slip"];
+
+    /// Round 5d's extension (declared before it was first run): round 5's shapes and the
+    /// decaying pulses of a first-order loop rejecting a square load, τ_cl = T/10 and T/20.
+    const PERIOD_SHAPES_EXTENDED: [&str; 6] = [
+        "square",
+        "triangle",
+        "sawtooth",
+        "stick_slip",
+        "pulses_t10",
+        "pulses_t20",
+    ];
+
+    /// The check set, declared before it was first run: `shapes` (round 5: 4 shapes, square,
+    /// triangle, sawtooth OP, lagged-square PV) × periods 200, 400, 600, 1000 s at h = 1 s ×
+    /// white Gaussian noise σ = 0.2 and 0.5 (of an amplitude of 1) × windows of 1000 and 2048
+    /// samples × 3 records (random start phase and noise) = 48 cases per shape (round 5: 192;
+    /// round 5d's extension keeps those 192 unchanged, seeds included, and adds 96).
+    fn period_check_set(shapes: &[&'static str]) -> Vec<PeriodCase> {
         let mut v = Vec::new();
         let mut seed = 1;
-        for shape in ["square", "triangle", "sawtooth", "stick_slip"] {
+        for &shape in shapes {
             for period in [200.0, 400.0, 600.0, 1000.0] {
                 for window in [1000, 2048] {
                     for noise in [0.2, 0.5] {
@@ -1353,8 +1376,12 @@ mod tests {
     }
 
     /// Runs `detector` on the check set: per-case rightness, printed per group.
-    fn run_period_check_set(name: &str, detector: fn(&[f64]) -> Detection) -> Vec<bool> {
-        let cases = period_check_set();
+    fn run_period_check_set(
+        name: &str,
+        shapes: &[&'static str],
+        detector: fn(&[f64]) -> Detection,
+    ) -> Vec<bool> {
+        let cases = period_check_set(shapes);
         let mut right = Vec::with_capacity(cases.len());
         let mut asks = 0;
         for group in cases.chunks(3) {
@@ -1398,8 +1425,8 @@ mod tests {
     #[test]
     fn period_check_set_fundamental_beats_main() {
         // Round 5's rule (a): more cases right than main's gate, none main reads right wrong.
-        let main = run_period_check_set("main", detect_main_on);
-        let new = run_period_check_set("fundamental", detect_on);
+        let main = run_period_check_set("main", &PERIOD_SHAPES, detect_main_on);
+        let new = run_period_check_set("fundamental", &PERIOD_SHAPES, detect_on);
         let count = |v: &[bool]| v.iter().filter(|&&r| r).count();
         let turned: Vec<usize> = (0..main.len()).filter(|&i| main[i] && !new[i]).collect();
         eprintln!(
@@ -1415,8 +1442,18 @@ mod tests {
     fn period_check_set_main_gate() {
         // Main's gate (5b9f383) read 188 of the 192 right when the set was first run; the
         // floor pins that measurement (docs/diagnosis.md, round 5, branch `fundamental`).
-        let right = run_period_check_set("main", detect_main_on);
+        let right = run_period_check_set("main", &PERIOD_SHAPES, detect_main_on);
         let total = right.iter().filter(|&&r| r).count();
         assert!(total >= 188, "{total} of {}", right.len());
+    }
+
+    #[test]
+    fn period_check_set_extended_shipped_gate() {
+        // Round 5d: the shipped gate (main 7456607, `fundamental` merged) read 255 of the 288
+        // right when the extended set was first run, before the gate was changed (191 of
+        // round 5's 192, 64 of the 96 pulse cases); the floor pins that measurement.
+        let right = run_period_check_set("shipped", &PERIOD_SHAPES_EXTENDED, detect_on);
+        let total = right.iter().filter(|&&r| r).count();
+        assert!(total >= 255, "{total} of {}", right.len());
     }
 }
