@@ -757,7 +757,7 @@ fn detect_with(
     acf: &mut [f64],
     corr: &mut Correlator,
     gate: Gate,
-    fundamental: Option<Distinct>,
+    fundamental: bool,
 ) -> Detection {
     let n = x.len().min(corr.capacity());
     let mut d = Detection {
@@ -787,7 +787,7 @@ fn detect_with(
         let red = red_noise_test(corr, n, peak.period, BAND, MIN_DETECT_PERIOD, max_period);
         let c = judge(peak, regularity(&acf[..lags], n), red, n, rank, gate);
         if c.oscillating {
-            if let Some(distinct) = fundamental {
+            if fundamental {
                 let at = Harmonic {
                     spec: &spec,
                     k0,
@@ -795,7 +795,6 @@ fn detect_with(
                     max_period,
                     rank,
                     gate,
-                    distinct,
                 };
                 return fundamental_of(&x[..n], acf, corr, at, c);
             }
@@ -812,28 +811,9 @@ fn detect_with(
     d
 }
 
-/// How [`fundamental_of`] decides that the record repeats at m·T₀ and not at T₀.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Distinct {
-    /// Round 5 (branch `fundamental`): the unbiased raw ACF stays ≤ 0 within
-    /// ±[`HARMONIC_TOLERANCE`] of T₀.
-    #[cfg_attr(not(test), allow(dead_code))]
-    NotPositive,
-    /// Round 5d (branch `fundamental2`): the largest unbiased raw ACF within
-    /// ±[`HARMONIC_TOLERANCE`] of m·T₀ is at least the largest within ±[`HARMONIC_TOLERANCE`] of
-    /// T₀ plus [`FUNDAMENTAL_MARGIN`]/√N.
-    ClearlyBetter,
-}
-
-/// Whether and how [`detect`] reads the period of a cycle whose chosen peak is the 2nd or 3rd
-/// harmonic of a lower one at the lower one ([`fundamental_of`]; issue 15 round 5, branch
-/// `fundamental`; round 5d, branch `fundamental2`: the test of [`Distinct::ClearlyBetter`]).
-const SHIPPED_FUNDAMENTAL: Option<Distinct> = Some(Distinct::ClearlyBetter);
-
-/// Margin, in Bartlett standard errors of a sample ACF under no correlation (≈ 1/√N), by which
-/// the record must repeat better at m·T₀ than at T₀ for [`fundamental_of`] (round 5d, fixed a
-/// priori: two standard errors, the usual ≈ 95 % level for a difference not to be a tie).
-pub const FUNDAMENTAL_MARGIN: f64 = 2.0;
+/// Whether [`detect`] reads the period of a cycle whose chosen peak is the 2nd or 3rd harmonic
+/// of a lower one at the lower one ([`fundamental_of`]; issue 15 round 5, branch `fundamental`).
+const SHIPPED_FUNDAMENTAL: bool = true;
 
 /// Sub-harmonic orders [`fundamental_of`] tries, in this order (fixed a priori): a square or
 /// triangle wave's strongest harmonic is its 3rd, a sawtooth's its 2nd.
@@ -847,7 +827,6 @@ struct Harmonic<'a> {
     max_period: f64,
     rank: usize,
     gate: Gate,
-    distinct: Distinct,
 }
 
 /// Largest unbiased autocorrelation `r(τ)·N/(N−τ)` of the biased normalised ACF `acf` (of `n`
@@ -868,13 +847,10 @@ fn unbiased_acf_near(acf: &[f64], n: usize, lag: f64) -> Option<f64> {
 
 /// The cycle's fundamental under an oscillating detection `c` at period T₀ (Thornhill, Huang &
 /// Zhang 2003 treat the harmonics of one oscillation as one oscillation). For m in
-/// [`FUNDAMENTAL_ORDERS`], the cycle is read at m·T₀ if the record repeats clearly better m·T₀
-/// later than T₀ later ([`Distinct`]; shipped since round 5d: the largest unbiased raw ACF of
-/// `x` within ±[`HARMONIC_TOLERANCE`] of m·T₀ exceeds the largest within ±[`HARMONIC_TOLERANCE`]
-/// of T₀ by [`FUNDAMENTAL_MARGIN`]/√N: a square wave's ACF is −1/3 at T/3 and 1 at T, a
-/// sawtooth's −1/2 at T/2, the decaying error pulses of a loop rejecting a square load just
-/// below 0 at T/3; a cycle at T₀ itself repeats as well at T₀ as at m·T₀), does repeat m·T₀
-/// later (there the ACF reaches [`MIN_BAND_ACF`]), and the band around m·T₀ passes the same
+/// [`FUNDAMENTAL_ORDERS`], the cycle is read at m·T₀ if the record does not repeat one period
+/// T₀ later (the unbiased raw ACF of `x` stays ≤ 0 within ±[`HARMONIC_TOLERANCE`] of T₀: a square
+/// wave's is −1/3 at T/3, a sawtooth's −1/2 at T/2, a cycle at T₀ itself near 1) but does repeat
+/// m·T₀ later (there it reaches [`MIN_BAND_ACF`]), and the band around m·T₀ passes the same
 /// red-noise test ([`red_noise_test`], periods searched up to N). If m·T₀ lies in the searched
 /// range (≤ N/[`MIN_RECORD_PERIODS`]) it must also pass the gate itself ([`judge`] on its own
 /// band-filtered ACF), and is then the result; if it lies beyond, the record holds too few
@@ -894,18 +870,13 @@ fn fundamental_of(
     };
     let mut found = None;
     if corr.acf(x, &mut acf[..n]) {
-        let at_t0 = unbiased_acf_near(&acf[..n], n, t0);
-        let margin = FUNDAMENTAL_MARGIN / (n as f64).sqrt();
+        let repeats_at_t0 = unbiased_acf_near(&acf[..n], n, t0).is_none_or(|r| r > 0.0);
         for m in FUNDAMENTAL_ORDERS {
+            if repeats_at_t0 {
+                break;
+            }
             let tm = m as f64 * t0;
-            let at_tm = unbiased_acf_near(&acf[..n], n, tm);
-            let distinct = match at.distinct {
-                Distinct::NotPositive => at_t0.is_some_and(|r| r <= 0.0),
-                Distinct::ClearlyBetter => {
-                    at_t0.zip(at_tm).is_some_and(|(r0, rm)| rm >= r0 + margin)
-                }
-            };
-            if !distinct || !at_tm.is_some_and(|r| r >= MIN_BAND_ACF) {
+            if !unbiased_acf_near(&acf[..n], n, tm).is_some_and(|r| r >= MIN_BAND_ACF) {
                 continue;
             }
             let red = red_noise_test(corr, n, tm, BAND, MIN_DETECT_PERIOD, n as f64);
@@ -1448,7 +1419,7 @@ mod tests {
         detrend_into(x, &mut e);
         let mut acf = vec![0.0; x.len()];
         let mut corr = Correlator::new(x.len());
-        detect_with(&e, &mut acf, &mut corr, SHIPPED_GATE, None)
+        detect_with(&e, &mut acf, &mut corr, SHIPPED_GATE, false)
     }
 
     #[test]
@@ -1474,38 +1445,6 @@ mod tests {
         let right = run_period_check_set("main", &PERIOD_SHAPES, detect_main_on);
         let total = right.iter().filter(|&&r| r).count();
         assert!(total >= 188, "{total} of {}", right.len());
-    }
-
-    fn detect_round5_on(x: &[f64]) -> Detection {
-        let mut e = vec![0.0; x.len()];
-        detrend_into(x, &mut e);
-        let mut acf = vec![0.0; x.len()];
-        let mut corr = Correlator::new(x.len());
-        detect_with(
-            &e,
-            &mut acf,
-            &mut corr,
-            SHIPPED_GATE,
-            Some(Distinct::NotPositive),
-        )
-    }
-
-    #[test]
-    fn period_check_set_extended_clearly_better_beats_round5() {
-        // Round 5d's rule (a): on the extended set, more cases right than main's gate (round
-        // 5's "ACF <= 0 at T0", 7456607), none main reads right turned wrong.
-        let main = run_period_check_set("round5", &PERIOD_SHAPES_EXTENDED, detect_round5_on);
-        let new = run_period_check_set("round5d", &PERIOD_SHAPES_EXTENDED, detect_on);
-        let count = |v: &[bool]| v.iter().filter(|&&r| r).count();
-        let turned: Vec<usize> = (0..main.len()).filter(|&i| main[i] && !new[i]).collect();
-        eprintln!(
-            "extended check set: main {} / round5d {} of {}; turned wrong: {turned:?}",
-            count(&main),
-            count(&new),
-            main.len()
-        );
-        assert!(count(&main) >= 255);
-        assert!(count(&new) > count(&main) && turned.is_empty());
     }
 
     #[test]
