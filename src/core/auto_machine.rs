@@ -1896,4 +1896,60 @@ mod tests {
             "{raw} {st:?}"
         );
     }
+
+    #[test]
+    fn review5_a_cycle_too_slow_for_the_window_is_reported_as_too_few_periods() {
+        // A sawtooth control error (a sticky valve's OP shape) of period 400 s in 1000 samples
+        // at h = 1 s, noise sigma 0.5 (a check-set case): the gate passes its 2nd harmonic
+        // (200 s) and the fundamental rule then calls the record too short for the 400 s cycle
+        // (too_few_periods). The status must say "too few periods" (it said "buried in noise"
+        // while the harmonic's regularity r > 1 was kept).
+        let n = 1000;
+        let mut fired = 0;
+        for rec in 0..12u64 {
+            let mut s = 977 + rec;
+            let mut uni = || {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (s >> 11) as f64 / (1u64 << 53) as f64
+            };
+            let phase = uni();
+            let e: Vec<f64> = (0..n)
+                .map(|k| {
+                    let g = (-2.0 * uni().max(1e-300).ln()).sqrt()
+                        * (std::f64::consts::TAU * uni()).cos();
+                    2.0 * (k as f64 / 400.0 + phase).fract() - 1.0 + 0.5 * g
+                })
+                .collect();
+            let sp = vec![0.0; n];
+            let pv: Vec<f64> = e.iter().map(|v| -v).collect();
+            let op: Vec<f64> = (0..n).map(|k| 50.0 + (k as f64 / 400.0).fract()).collect();
+            let d = diagnosis::diagnose(&sp, &pv, &op, 1.0, &diagnosis::DiagnosisConfig::default());
+            let det = d.oscillation.detection.expect("learned design");
+            let by_rule = !det.oscillating
+                && det.why_not == Some(NotOscillating::TooFewPeriods)
+                && det.samples_needed.is_some_and(|s| s > n);
+            if !by_rule {
+                continue;
+            }
+            fired += 1;
+            let mut m = AutoMachine::new(&cfg(), 1.0, 0);
+            feed(&mut m, 200, 8.0, 0.2);
+            m.on_assessment(&Assessment::of(&d));
+            let st = m.status();
+            eprintln!(
+                "record {rec}: needs {:?}; status period_seen_s {:?} window_needed {:?} no_oscillation {:?}",
+                det.samples_needed, st.period_seen_s, st.window_needed, st.no_oscillation
+            );
+            assert_eq!(st.reason, AutoReason::NoOscillation);
+            assert_eq!(st.no_oscillation, Some(NoOscillation::TooFewPeriods));
+            // Not the harmonic's period (≈ 200 s) either.
+            assert!(st.period_seen_s.is_none_or(|t| t > 0.85 * 400.0), "{st:?}");
+        }
+        assert!(
+            fired > 0,
+            "precondition: the rule fired on none of the 12 records"
+        );
+    }
 }

@@ -1456,4 +1456,97 @@ mod tests {
         let total = right.iter().filter(|&&r| r).count();
         assert!(total >= 255, "{total} of {}", right.len());
     }
+
+    // ---- review5 (review of branch `fundamental`) ----
+
+    /// A square cycle of `period` samples, phase `phase`, plus white noise `sigma`.
+    fn review_square(n: usize, period: f64, phase: f64, sigma: f64, seed: u64) -> Vec<f64> {
+        let mut s = seed;
+        (0..n)
+            .map(|k| {
+                cycle_shape("square", (k as f64 / period + phase).fract()) + sigma * gauss(&mut s)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn review5_short_records_and_edge_periods_do_not_panic() {
+        // Lengths around the FFT plan sizes, periods whose harmonics sit near N/4 and
+        // fundamentals near 3N/4 and N; also a correlator shorter than the record.
+        for n in [
+            16, 17, 31, 63, 64, 65, 100, 127, 128, 129, 255, 256, 257, 1000, 1023, 1025,
+        ] {
+            for frac in [0.2, 0.25, 0.26, 0.5, 0.74, 0.75, 0.76, 0.9, 1.0] {
+                for shape in ["square", "sawtooth", "triangle"] {
+                    let period = frac * n as f64;
+                    let x: Vec<f64> = (0..n)
+                        .map(|k| cycle_shape(shape, (k as f64 / period + 0.1).fract()))
+                        .collect();
+                    let d = detect_on(&x);
+                    if d.why_not == Some(NotOscillating::TooFewPeriods) {
+                        let s = d.samples_needed.unwrap_or(0);
+                        assert!(s > n, "{shape} n {n} T {period}: needs {s}");
+                    }
+                    let mut e = vec![0.0; n];
+                    detrend_into(&x, &mut e);
+                    let mut acf = vec![0.0; n];
+                    let mut corr = Correlator::new((n / 2).max(1));
+                    let _ = detect(&e, &mut acf, &mut corr);
+                }
+            }
+        }
+        for bad in [f64::NAN, f64::INFINITY, 1e200] {
+            let mut x = review_square(1024, 100.0, 0.0, 0.1, 3);
+            x[500] = bad;
+            let d = detect_on(&x);
+            assert!(bad.is_finite() || !d.oscillating, "{bad}: {d:?}");
+        }
+    }
+
+    #[test]
+    fn review5_a_too_slow_fundamental_does_not_hide_a_faster_oscillation() {
+        // A sawtooth of 400 samples in 1000 (sigma 0.5, a check-set case: the gate passes its
+        // 2nd harmonic and the fundamental rule calls the record too short for the 400 cycle)
+        // plus a separate sine of 37 samples (27 periods; not a 2nd-5th harmonic of 200 or
+        // 400). The too-slow cycle must not stop the search: the next peaks are tried.
+        let n = 1000;
+        let (mut cases, mut hidden) = (0, 0);
+        for rec in 0..12u64 {
+            let mut seed = 77 + rec;
+            let phase = lcg(&mut seed) + 0.5;
+            let saw: Vec<f64> = (0..n)
+                .map(|k| {
+                    cycle_shape("sawtooth", (k as f64 / 400.0 + phase).fract())
+                        + 0.5 * gauss(&mut seed)
+                })
+                .collect();
+            let alone = detect_on(&saw);
+            let too_slow = !alone.oscillating
+                && alone.why_not == Some(NotOscillating::TooFewPeriods)
+                && alone.samples_needed.is_some_and(|s| s > n);
+            if !too_slow {
+                continue;
+            }
+            cases += 1;
+            let x: Vec<f64> = saw
+                .iter()
+                .enumerate()
+                .map(|(k, v)| v + 0.5 * (2.0 * PI * k as f64 / 37.0).sin())
+                .collect();
+            let new = detect_on(&x);
+            let seen = new.oscillating
+                && new
+                    .regularity
+                    .is_some_and(|r| (r.period / 37.0 - 1.0).abs() <= 0.15);
+            if !seen {
+                hidden += 1;
+                eprintln!("record {rec}: {new:?}");
+            }
+        }
+        assert!(
+            cases > 0,
+            "precondition: the rule fired on none of the 12 sawtooths"
+        );
+        assert_eq!(hidden, 0, "a 37-sample cycle of 27 periods went unseen ({cases} cases)");
+    }
 }
