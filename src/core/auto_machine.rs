@@ -44,6 +44,7 @@
 //! Σ|Δu| per sample of the command the daemon sends (the daemon does not see the stem; for a
 //! sticky valve the stem moves less than the command, so this is the conservative side).
 
+use crate::analysis::oscillation::{NotOscillating, MIN_RECORD_PERIODS};
 use crate::compensator::Method;
 use crate::config::{AutoApply, AutoConfig};
 use crate::diagnosis::{self, Diagnosis, Verdict, Vote};
@@ -171,6 +172,18 @@ impl NoOscillation {
             Some(_) => NoOscillation::BuriedInNoise,
         }
     }
+
+    /// The band-pass gate's reason ([`crate::analysis::oscillation::detect`]) in these terms:
+    /// a peak not significant against red noise is buried in noise.
+    pub fn of_gate(why: NotOscillating) -> NoOscillation {
+        match why {
+            NotOscillating::TooFewPeriods => NoOscillation::TooFewPeriods,
+            NotOscillating::Irregular => NoOscillation::Irregular,
+            NotOscillating::BuriedInNoise | NotOscillating::RedNoise => {
+                NoOscillation::BuriedInNoise
+            }
+        }
+    }
 }
 
 /// Knocker pulses per oscillation period the derived pulse interval keeps at least (h_k =
@@ -224,6 +237,12 @@ pub struct Evidence {
     pub camel_gain: Option<f64>,
     /// Harmonic phase coupling vote.
     pub coupling: Option<Vote>,
+    /// Why the band-pass gate (learned design) judged the window not oscillating; the status
+    /// reason then comes from it rather than from `regularity`.
+    pub gate_why_not: Option<NoOscillation>,
+    /// The cycle's period, s, when the gate judged the window too short for it (its
+    /// `samples_needed` over [`MIN_RECORD_PERIODS`]); the period read may then be a harmonic's.
+    pub too_slow_period_s: Option<f64>,
 }
 
 /// An assessment as the state machine sees it: the evidence and the recommended compensators.
@@ -258,6 +277,15 @@ impl Assessment {
                 ccf_phase: d.indices.cross_correlation.map(|i| i.result.phase),
                 camel_gain: d.indices.second_difference.map(|i| i.result.camel_gain),
                 coupling: d.indices.coupling.map(|i| i.vote),
+                gate_why_not: o
+                    .detection
+                    .and_then(|x| x.why_not)
+                    .map(NoOscillation::of_gate),
+                too_slow_period_s: o
+                    .detection
+                    .filter(|x| x.why_not == Some(NotOscillating::TooFewPeriods))
+                    .and_then(|x| x.samples_needed)
+                    .map(|s| s as f64 * d.decimation as f64 * d.sample_time / MIN_RECORD_PERIODS),
             },
             knocker: d.recommendation.as_ref().map(|r| r.knocker.clone()),
             sinusoid: d.recommendation.as_ref().map(|r| r.sinusoid.clone()),
@@ -931,7 +959,8 @@ impl AutoMachine {
         let window = ev.window as u64;
         self.assessed_window = Some(window);
         self.seen_period_s = ev
-            .period_s
+            .too_slow_period_s
+            .or(ev.period_s)
             .or(ev.acf_period_s)
             .filter(|t| t.is_finite() && *t > 0.0);
         self.needed = self.seen_period_s.map(|t| self.needed_for(t));
@@ -943,7 +972,7 @@ impl AutoMachine {
             _ => max,
         };
         self.no_oscillation = (ev.diagnosis == diagnosis::Reason::NoOscillation)
-            .then(|| NoOscillation::of(ev.regularity));
+            .then(|| ev.gate_why_not.unwrap_or(NoOscillation::of(ev.regularity)));
         if self.state != AutoState::Observing {
             return assessed;
         }
@@ -1132,6 +1161,8 @@ mod tests {
             ccf_phase: Some(1.2),
             camel_gain: None,
             coupling: Some(Vote::Stiction),
+            gate_why_not: None,
+            too_slow_period_s: None,
         }
     }
 
