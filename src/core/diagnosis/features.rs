@@ -10,7 +10,7 @@
 use serde::Serialize;
 
 /// Number of features.
-pub const N_FEATURES: usize = 15;
+pub const N_FEATURES: usize = 18;
 
 /// Feature names, in vector order (also the order in `model.json`).
 pub const FEATURE_NAMES: [&str; N_FEATURES] = [
@@ -29,6 +29,9 @@ pub const FEATURE_NAMES: [&str; N_FEATURES] = [
     "noise_ratio",
     "period_cv",
     "ellipse_sin",
+    "hammer_gain",
+    "hammer_band",
+    "hammer_linear_fit",
 ];
 
 /// Value a feature takes when its index could not be computed (the middle of its range).
@@ -48,6 +51,9 @@ pub const NEUTRAL: [f64; N_FEATURES] = [
     0.5,                         // noise ratio
     0.2,                         // period spread
     0.5,                         // ellipse
+    0.0,                         // Hammerstein: the stiction model explains nothing more
+    0.2,                         // Hammerstein band S/A_op (about the grid's geometric middle)
+    0.5,                         // Hammerstein: linear model's R²
 ];
 
 /// A feature vector in [`FEATURE_NAMES`] order.

@@ -42,6 +42,7 @@ pub mod distribution;
 pub mod ellipse;
 pub mod evaluate;
 pub mod features;
+pub mod hammerstein;
 pub mod model;
 pub mod qualitative;
 pub mod report;
@@ -693,7 +694,7 @@ fn diagnose_series(
     let integrating = cfg.loop_type == LoopType::Integrating;
     d.apparent_stiction = ellipse::apparent_stiction(&ws.op[..n], &ws.pv[..n], period, integrating);
     if learned {
-        learned_verdict(&mut d, n, period, cfg, ws);
+        learned_verdict(&mut d, op, n, period, cfg, ws);
     } else {
         voted_verdict(&mut d, cfg);
     }
@@ -933,6 +934,7 @@ fn nonlinearity_indices(
 /// then the model's probability of stiction against its two thresholds.
 fn learned_verdict(
     d: &mut Diagnosis,
+    op: &[f64],
     n: usize,
     period: f64,
     cfg: &DiagnosisConfig,
@@ -944,7 +946,7 @@ fn learned_verdict(
     d.indices.stuck = stuck::stuck_periods(&ws.op[..n], &ws.c[..n], period, &mut ws.a, &mut ws.b);
     d.indices.movement =
         qualitative::movement_patterns(&ws.op[..n], &ws.c[..n], period, &mut ws.a, &mut ws.b);
-    let f = features_of(d, ws, n, period, integrating);
+    let f = features_of(d, op, ws, n, period, integrating);
     let ex = ws.model.explain(cfg.loop_type, &f);
     d.score = Some(2.0 * ex.probability - 1.0);
     d.verdict = if ex.probability >= ws.model.p_stiction {
@@ -993,9 +995,10 @@ fn count_votes(d: &mut Diagnosis) {
 }
 
 /// The learned verdict's features of an oscillating loop (detrended PV and OP in `ws`, the MV
-/// proxy in `ws.c`); uses `ws.a` as scratch.
+/// proxy in `ws.c`, the raw OP in `op`); uses `ws.a` and `ws.b` as scratch.
 fn features_of(
     d: &Diagnosis,
+    op: &[f64],
     ws: &mut Workspace,
     n: usize,
     period: f64,
@@ -1049,6 +1052,11 @@ fn features_of(
             .filter(|s| s.op_fundamental > 0.0)
             .map(|s| (s.width / (2.0 * s.op_fundamental)).min(2.0)),
     );
+    let a_op = d.oscillation.op.map_or(0.0, |c| c.amplitude.value);
+    let h = hammerstein::hammerstein(&op[..n], &ws.pv[..n], period, a_op, &mut ws.a, &mut ws.b);
+    f.set(15, h.map(|h| h.gain));
+    f.set(16, h.map(|h| h.band));
+    f.set(17, h.map(|h| h.linear_fit));
     f
 }
 
