@@ -253,6 +253,7 @@ fn he_valve(op: &[f64], s: f64, j: f64, from: usize, mv: &mut [f64]) -> usize {
 /// Least-squares fit of `y` by the filter bank (poles `poles`) of `u` delayed by `d` samples plus
 /// a constant, over samples `d + warm..`: (SSE, R²). `None` for too few samples, a constant
 /// target or a singular system.
+#[allow(clippy::needless_range_loop)] // symmetric matrix filled by index
 fn fit(u: &[f64], y: &[f64], d: usize, warm: usize, poles: &[f64; NP - 1]) -> Option<(f64, f64)> {
     let n = u.len().min(y.len());
     let start = d + warm;
@@ -304,7 +305,7 @@ fn fit(u: &[f64], y: &[f64], d: usize, warm: usize, poles: &[f64; NP - 1]) -> Op
     g[14] = m;
     let ys = b[4];
     let syy = yy - ys * ys / m;
-    if !(syy > 0.0) {
+    if syy.is_nan() || syy <= 0.0 {
         return None;
     }
     let mut full = [[0.0f64; NP]; NP];
@@ -325,6 +326,7 @@ fn fit(u: &[f64], y: &[f64], d: usize, warm: usize, poles: &[f64; NP - 1]) -> Op
 
 /// Solves the symmetric positive semi-definite system `g θ = b` by Cholesky with a small ridge
 /// (10⁻⁹ of the mean diagonal) against a rank-deficient filter bank.
+#[allow(clippy::needless_range_loop)] // Cholesky by index
 fn solve(mut g: [[f64; NP]; NP], b: [f64; NP]) -> Option<[f64; NP]> {
     let ridge = 1e-9 * (0..NP).map(|i| g[i][i]).sum::<f64>() / NP as f64;
     for (i, row) in g.iter_mut().enumerate() {
@@ -336,7 +338,7 @@ fn solve(mut g: [[f64; NP]; NP], b: [f64; NP]) -> Option<[f64; NP]> {
         for k in 0..j {
             s -= g[j][k] * g[j][k];
         }
-        if !(s > 0.0) {
+        if s.is_nan() || s <= 0.0 {
             return None;
         }
         let l = s.sqrt();
