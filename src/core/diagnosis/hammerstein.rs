@@ -38,7 +38,8 @@
 //! - **Delay** d: chosen among {T/32, T/16, T/8, T/4} (rounded, at least one averaged sample,
 //!   at most an eighth of the window) by the linear fit, then kept for the stiction fits. Never
 //!   zero: OP carries the same sample's PV noise through the controller, which a zero-delay fit
-//!   would "explain" (the closed-loop bias; with it a noisy sticky loop scored below linear).
+//!   would "explain" (the closed-loop bias; with d = 0 allowed, the noisy sticky test loop
+//!   gained −0.02, less than its linear twin with a square wave).
 //! - **Window**: the newest [`FIT_PERIODS`] periods (at least [`MIN_WINDOW`] samples),
 //!   block-averaged to at most [`SAMPLES_PER_PERIOD`] samples a period (the valve runs on the raw
 //!   OP, its output is averaged like PV), each signal detrended over the window; the first period
