@@ -437,14 +437,13 @@ fn auto_mode_compensates_the_slow_choudhury_loop() {
 }
 
 #[test]
-#[ignore = "fails (linear loop, not stiction): windows of 1000-1700 samples (< 3 square periods) \
-            read the square's third harmonic, T ≈ 201 s, which keeps the window at 6 × 201 samples, and the learned verdict calls that stiction \
-            (P = 0.92-0.93 offline; carried by kurtosis_tri +1.1, log_regularity +0.8-0.9, \
-            period_cv +0.5); one knocker trial (a = 0.70 = ½·A_op), rejected: cycle amplitude \
-            0.786 -> 0.750 (-5 %), travel x1.64. Windows of ≥ 2500 samples read T = 600 s and \
-            say no stiction or inconclusive. The diagnosis is not auto mode's to change. With the \
-            merged round-4 model (6e27e61): two trials at T = 201 s, both rejected (last: 0.714 -> \
-            0.708, travel x1.67); docs/auto.md"]
+// Ignored until round 5: windows of 1000-1700 samples (< 3 square periods) read the square's
+// third harmonic, T ≈ 201 s, and the learned verdict called that stiction (P = 0.92-0.93
+// offline); round 4 (model 6e27e61) made two knocker trials at T = 201 s, both rejected. With
+// round 5's fundamental rule (docs/diagnosis.md, "Round 5 (branch `fundamental`)") and model
+// 8a9dc6b: no trial; auto mode ends observing, verdict inconclusive (score -0.34 over 141
+// assessments, last window 10000). The branch's own model still made one trial, so this pass
+// rests on the merged model as much as on the rule.
 fn auto_mode_leaves_a_slow_square_alone() {
     // Linear valve, external disturbance on PV: a 600 s square wave.
     check(&[linear(60, "square", "square", 1.0, 600.0)], "slowsq");
@@ -480,7 +479,7 @@ fn auto_mode_compensates_the_kano_loop_of_issue_15() {
             (its cycle is intermittent with noise seed 7). The second trial (T = 346 s, a = 0.62, \
             switched on at 10033) is kept by auto's judge (0.869 -> 0.680, -22 %, travel x1.41), but \
             the plant's PV cycle amplitude is 0.643 against the quiet twin's 0.066 (the same with the \
-            merged round-4 model 6e27e61); docs/auto.md"]
+            merged round-4 model 6e27e61 and the round-5 model 8a9dc6b); docs/auto.md"]
 fn auto_mode_compensates_the_noisy_choudhury_loop_of_issue_15() {
     // issue 15: Choudhury S = 3, J = 1 on K = 2, τ = 60 s, θ = 8 s, PI 0.8 / 60 s, noise 0.3,
     // T ≈ 350 s.

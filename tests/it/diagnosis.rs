@@ -190,13 +190,10 @@ fn stiction_limit_cycles_are_diagnosed_as_stiction() {
         ),
         ("paper, loop type unknown", PAPER, LoopType::Unknown),
     ];
-    // Round 4 (model trained on corpus version 2): "flow tight PI" is inconclusive (P = 0.60)
-    // and moved to known_failures_of_the_frozen_model (same loop and seed, 15); the other
-    // cases keep their seeds.
+    // Round 4 (model trained on corpus version 2): "flow tight PI" was inconclusive (P = 0.60)
+    // and sat in known_failures_of_the_frozen_model (same loop and seed, 15); round 5 (model
+    // 8a9dc6b) calls it stiction again, so it is back here.
     for (i, (name, l, lt)) in cases.iter().enumerate() {
-        if *name == "flow tight PI" {
-            continue;
-        }
         let d = diag(*l, *lt, 10 + i as u64);
         assert!(
             d.oscillation.oscillating,
@@ -258,7 +255,7 @@ fn apparent_stiction_tracks_s_in_a_flow_loop() {
 }
 
 #[test]
-#[ignore = "fails with the learned design (round-1 model 4743ea7: P = 0.45; round-2 model: P = 0.36; round-3 boosted trees: P = 0.41, still above 0.3): integrating loop with an 80 s sine is inconclusive; corpus4 branch model: integrating loop T = 25 s P = 0.64 inconclusive, T = 80 s P = 0.71 called stiction; merged round-4 model 6e27e61: the first failing case is at T = 25 s, P = 0.31, inconclusive; docs/diagnosis.md"]
+#[ignore = "fails with the learned design (round-1 model 4743ea7: P = 0.45; round-2 model: P = 0.36; round-3 boosted trees: P = 0.41, still above 0.3): integrating loop with an 80 s sine is inconclusive; corpus4 branch model: integrating loop T = 25 s P = 0.64 inconclusive, T = 80 s P = 0.71 called stiction; merged round-4 model 6e27e61: the first failing case is at T = 25 s, P = 0.31, inconclusive; round-5 model 8a9dc6b: the first failing case is at T = 80 s, P = 0.54, inconclusive; docs/diagnosis.md"]
 fn external_sinusoid_with_linear_valve_is_not_stiction() {
     for (i, (l, lt)) in [
         (PAPER, LoopType::SelfRegulating),
@@ -734,10 +731,11 @@ fn sticky_loops_of_every_kind_are_stiction() {
     ];
     let mut failed = Vec::new();
     for (i, (name, l)) in cases.iter().enumerate() {
-        // Cases 1, 3 and 6 (seeds 1511, 1513, 1516) fail with the frozen model: they are kept
-        // out here and run in `known_failures_of_the_frozen_model` (case 6 since the retrained
-        // model of issue 15 round 2: P = 0.66, inconclusive).
-        if i == 1 || i == 3 || i == 6 {
+        // Cases 1 and 6 (seeds 1511, 1516) fail with the frozen model: they are kept out here
+        // and run in `known_failures_of_the_frozen_model` (case 6 since the retrained model of
+        // issue 15 round 2: P = 0.66, inconclusive). Case 3 (seed 1513, the noisy integrating
+        // Kano loop) failed up to round 4 and is found by the round-5 model (8a9dc6b).
+        if i == 1 || i == 6 {
             continue;
         }
         let d = diag15(*l, 1510 + i as u64);
@@ -785,11 +783,14 @@ fn noisy_stiction_cycle_at_a_quarter_of_the_amplitude_is_stiction() {
 /// Found since round 3 (boosted trees; inconclusive with the round-2 logistic, P = 0.59 and
 /// 0.63, then in `known_failures_of_the_frozen_model`): the issue's loop with noise at a quarter
 /// of the cycle's amplitude. At half the amplitude (seed 1531) it was found by the round-3 trees
-/// (P = 0.83) and is inconclusive with the round-4 model (P = 0.54): back in the known failures.
+/// (P = 0.83), inconclusive with the round-4 model (P = 0.54, then in the known failures), and is
+/// found again by the round-5 model (8a9dc6b).
 #[test]
 fn noisy_stiction_cycle_that_the_round_3_model_finds() {
     let d = noisy(ISSUE, 0.25, 1530);
     assert_eq!(d.verdict, Verdict::Stiction, "noise 0.25 x: {}", show(&d));
+    let d = noisy(ISSUE, 0.5, 1531);
+    assert_eq!(d.verdict, Verdict::Stiction, "noise 0.5 x: {}", show(&d));
 }
 
 /// Simulated stiction cases the frozen model gets wrong, kept out of the passing suite and listed
@@ -800,17 +801,13 @@ fn noisy_stiction_cycle_that_the_round_3_model_finds() {
 /// issue loop at noise 0.25 × and 0.5 × moved to `noisy_stiction_cycles_that_the_round_3_model_finds`;
 /// the Kano J = 0 loop stays (P = 0.57). Round 4 (corpus version 2): the tight-PI flow loop
 /// joins them (P = 0.60), and with the merged round-4 model the issue loop at noise 0.5 x.
+/// Round 5 (model 8a9dc6b): the noisy integrating Kano loop, the tight-PI flow loop and the issue
+/// loop at noise 0.5 x are found and moved back to the passing tests; two remain.
 #[test]
 #[ignore = "known failures of the frozen model, docs/diagnosis.md"]
 fn known_failures_of_the_frozen_model() {
-    let kano_level = L15 {
-        model: "kano",
-        noise: 0.3,
-        ..LEVEL_HE
-    };
-    let mut cases: Vec<(&str, Diagnosis)> = vec![
+    let cases: Vec<(&str, Diagnosis)> = vec![
         ("issue Choudhury, T = 350 s", diag15(SLOW_CHOUDHURY, 1511)),
-        ("Kano valve, integrating, noisy", diag15(kano_level, 1513)),
         (
             "Kano, asymmetric (J = 0, load step)",
             diag15(
@@ -824,21 +821,6 @@ fn known_failures_of_the_frozen_model() {
             ),
         ),
     ];
-    // Round 4 (model trained on corpus version 2): the "flow tight PI" loop of
-    // stiction_limit_cycles_are_diagnosed_as_stiction (Kc 1, Ti 2 s), P = 0.60 (inconclusive;
-    // stiction with the round-3 model), same loop and seed (15) as there.
-    let tight = Loop {
-        kc: 1.0,
-        ti: 2.0,
-        ..FLOW
-    };
-    cases.push((
-        "flow tight PI (round 4)",
-        diag(tight, LoopType::SelfRegulating, 15),
-    ));
-    // Round 4 (merged gate and corpus, model 6e27e61): the issue's loop at noise 0.5 x its
-    // amplitude, P = 0.54 (round 3: 0.83), seed 1531.
-    cases.push(("issue loop, noise 0.5 x (round 4)", noisy(ISSUE, 0.5, 1531)));
     let failed: Vec<String> = cases
         .iter()
         .filter(|(_, d)| d.verdict != Verdict::Stiction)
