@@ -875,20 +875,18 @@ fn fundamental_of(
     let mut found = None;
     if corr.acf(x, &mut acf[..n]) {
         let repeats_at_t0 = unbiased_acf_near(&acf[..n], n, t0).is_none_or(|r| r > 0.0);
-        for m in FUNDAMENTAL_ORDERS {
-            if repeats_at_t0 {
-                break;
+        if !repeats_at_t0 {
+            for m in FUNDAMENTAL_ORDERS {
+                let tm = m as f64 * t0;
+                if !unbiased_acf_near(&acf[..n], n, tm).is_some_and(|r| r >= MIN_BAND_ACF) {
+                    continue;
+                }
+                let red = red_noise_test(corr, n, tm, BAND, MIN_DETECT_PERIOD, n as f64);
+                if red.is_some_and(|r| r.significant) {
+                    found = Some((tm, red));
+                    break;
+                }
             }
-            let tm = m as f64 * t0;
-            if !unbiased_acf_near(&acf[..n], n, tm).is_some_and(|r| r >= MIN_BAND_ACF) {
-                continue;
-            }
-            let red = red_noise_test(corr, n, tm, BAND, MIN_DETECT_PERIOD, n as f64);
-            if !red.is_some_and(|r| r.significant) {
-                continue;
-            }
-            found = Some((tm, red));
-            break;
         }
     }
     let reported = |acf: &mut [f64], corr: &mut Correlator| {

@@ -24,6 +24,20 @@ pub fn std_dev(x: &[f64]) -> f64 {
     (x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / x.len() as f64).sqrt()
 }
 
+/// Least-squares straight line of `x` (at least 2 samples): (mean, slope, centre index).
+fn line_of(x: &[f64]) -> (f64, f64, f64) {
+    let tm = (x.len() - 1) as f64 / 2.0;
+    let xm = mean(x);
+    let (mut sxy, mut sxx) = (0.0, 0.0);
+    for (i, &v) in x.iter().enumerate() {
+        let dt = i as f64 - tm;
+        sxy += dt * (v - xm);
+        sxx += dt * dt;
+    }
+    let slope = if sxx > 0.0 { sxy / sxx } else { 0.0 };
+    (xm, slope, tm)
+}
+
 /// Writes `x` minus its least-squares straight line into `out[..x.len()]`.
 pub fn detrend_into(x: &[f64], out: &mut [f64]) {
     let n = x.len();
@@ -35,17 +49,21 @@ pub fn detrend_into(x: &[f64], out: &mut [f64]) {
         out[0] = 0.0;
         return;
     }
-    let tm = (n - 1) as f64 / 2.0;
-    let xm = mean(x);
-    let (mut sxy, mut sxx) = (0.0, 0.0);
-    for (i, &v) in x.iter().enumerate() {
-        let dt = i as f64 - tm;
-        sxy += dt * (v - xm);
-        sxx += dt * dt;
-    }
-    let slope = if sxx > 0.0 { sxy / sxx } else { 0.0 };
+    let (xm, slope, tm) = line_of(x);
     for (i, (o, &v)) in out.iter_mut().zip(x).enumerate() {
         *o = v - xm - slope * (i as f64 - tm);
+    }
+}
+
+/// `x` minus its least-squares straight line, in place (fewer than 2 samples: zeros).
+pub fn detrend_in_place(x: &mut [f64]) {
+    if x.len() < 2 {
+        x.iter_mut().for_each(|v| *v = 0.0);
+        return;
+    }
+    let (xm, slope, tm) = line_of(x);
+    for (i, v) in x.iter_mut().enumerate() {
+        *v -= xm + slope * (i as f64 - tm);
     }
 }
 

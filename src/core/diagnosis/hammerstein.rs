@@ -50,6 +50,7 @@
 //! the linear model's R². Cost: about 50 fits of the at most 8 × 24 averaged samples plus the
 //! valve on at most 8 periods of raw samples; no allocation (scratch is the caller's).
 
+use crate::analysis::signal::detrend_in_place;
 use serde::Serialize;
 
 /// The S grid, relative to OP's cycle amplitude A (half peak-to-peak; ours): coarse below A,
@@ -196,27 +197,6 @@ pub fn hammerstein(
         linear_fit: r2_lin.clamp(-1.0, 1.0),
         delay: d * k,
     })
-}
-
-/// `x` minus its least-squares straight line, in place.
-fn detrend_in_place(x: &mut [f64]) {
-    let n = x.len();
-    if n < 2 {
-        x.iter_mut().for_each(|v| *v = 0.0);
-        return;
-    }
-    let tm = (n - 1) as f64 / 2.0;
-    let xm = x.iter().sum::<f64>() / n as f64;
-    let (mut sxy, mut sxx) = (0.0, 0.0);
-    for (i, &v) in x.iter().enumerate() {
-        let dt = i as f64 - tm;
-        sxy += dt * (v - xm);
-        sxx += dt * dt;
-    }
-    let slope = sxy / sxx;
-    for (i, v) in x.iter_mut().enumerate() {
-        *v -= xm + slope * (i as f64 - tm);
-    }
 }
 
 /// He et al.'s (2007) residual-force model driven by `op` into `mv` (starting at rest at the
