@@ -43,6 +43,16 @@
 //! `min_reduction`, the raw amplitude did not rise, and the travel stayed within budget. Travel is
 //! Σ|Δu| per sample of the command the daemon sends (the daemon does not see the stem; for a
 //! sticky valve the stem moves less than the command, so this is the conservative side).
+//!
+//! **A trial that made the cycle grow is not the next trial's yardstick.** When a trial is
+//! rejected with a larger cycle amplitude than it was judged against, the cycle measured before
+//! the next trial may be the one that trial left behind (a knock can restart or enlarge a
+//! stick-slip cycle that then outlives the switch-off). The next trial is then judged against the
+//! smaller of its own "before" and the rejected trial's (status `judged_against_trial`). The
+//! carry holds for that next trial only, and goes on to the one after only if that trial, too,
+//! ends with a cycle above the yardstick; an input interruption ends it. (An assessment that sees
+//! no oscillation does not end it: right after a rejection the window is short, and a slow cycle
+//! reads as `too_few_periods`.)
 
 use crate::analysis::oscillation::{NotOscillating, MIN_RECORD_PERIODS};
 use crate::compensator::Method;
@@ -585,6 +595,15 @@ pub struct AutoStatus {
     pub travel_before: Option<f64>,
     /// Command travel per sample with compensation, %.
     pub travel_after: Option<f64>,
+    /// The trial whose "before" (`pv_amp_before`, `pv_amp_raw_before`, `travel_before`) the
+    /// current or last trial is judged against: itself, or an earlier trial when the trial before
+    /// it was rejected with a grown cycle (module documentation).
+    #[serde(default)]
+    pub judged_against_trial: Option<u32>,
+    /// Cycle amplitude measured right before the current or last trial's switch-on (equal to
+    /// `pv_amp_before` unless `judged_against_trial` is an earlier trial).
+    #[serde(default)]
+    pub pv_amp_at_switch_on: Option<f64>,
     /// Compensator parameters of the current or last trial.
     pub params: Option<Method>,
     /// Samples left in the current timed state (settling, measuring, back-off).
@@ -675,7 +694,13 @@ pub struct AutoMachine {
     // Trial.
     period_s: Option<f64>,
     params: Option<Method>,
+    // The judged "before" (this trial's own, or a carried earlier one) and the trial it is from.
     before: Option<Measure>,
+    judged_against: Option<u32>,
+    // Measured right before this trial's switch-on.
+    at_switch_on: Option<Measure>,
+    // After a trial rejected with a grown cycle: its judged "before", for the next trial.
+    carried: Option<(Measure, u32)>,
     after: Option<Measure>,
     eval_len: u64,
     left: u64,
@@ -717,6 +742,9 @@ impl AutoMachine {
             period_s: None,
             params: None,
             before: None,
+            judged_against: None,
+            at_switch_on: None,
+            carried: None,
             after: None,
             eval_len: 0,
             left: 0,
@@ -870,6 +898,9 @@ impl AutoMachine {
         self.after = Some(after);
         let before = self.before.unwrap_or(after);
         let reduced = after.pv_amp <= (1.0 - self.cfg.min_reduction) * before.pv_amp;
+        // A grown cycle may outlive the switch-off: the next trial must beat this yardstick too.
+        self.carried = (after.pv_amp > before.pv_amp)
+            .then(|| (before, self.judged_against.unwrap_or(self.trials)));
         let travel_ok = after.travel <= self.cfg.max_travel_ratio * before.travel;
         // The cycle may fall while the compensator adds fast variability (its own PV ripple)
         // that the low-pass does not see: the raw amplitude must not rise.
@@ -1058,12 +1089,19 @@ impl AutoMachine {
         // Confirmed: measure "before" over the same span the trial will be measured on.
         let span = self.samples(self.cfg.evaluate_periods * period).max(2);
         let span = span.min(self.len as u64);
-        self.before = Some(self.measure_history(span as usize, period));
+        let measured = self.measure_history(span as usize, period);
+        self.trials += 1;
+        let (before, against) = match self.carried.take() {
+            Some((m, k)) if m.pv_amp < measured.pv_amp => (m, k),
+            _ => (measured, self.trials),
+        };
+        self.before = Some(before);
+        self.judged_against = Some(against);
+        self.at_switch_on = Some(measured);
         self.after = None;
         self.eval_len = span;
         self.period_s = Some(period);
         self.params = Some(method.clone());
-        self.trials += 1;
         self.state = AutoState::Compensating;
         self.reason = AutoReason::Settling;
         self.left = self.samples(self.cfg.settle_periods * period);
@@ -1079,6 +1117,8 @@ impl AutoMachine {
     /// The input was interrupted (went stale, or its publisher restarted): the window restarts;
     /// a running trial is aborted (not counted as a rejection).
     pub fn on_interruption(&mut self) -> Step {
+        // A hole in the input: what the loop did before it is no yardstick.
+        self.carried = None;
         match self.state {
             AutoState::Observing | AutoState::Backoff => {
                 self.reset_observation();
@@ -1126,6 +1166,8 @@ impl AutoMachine {
             pv_amp_raw_after: self.after.map(|m| m.pv_amp_raw),
             travel_before: self.before.map(|m| m.travel),
             travel_after: self.after.map(|m| m.travel),
+            judged_against_trial: self.judged_against,
+            pv_amp_at_switch_on: self.at_switch_on.map(|m| m.pv_amp),
             params: self.params.clone(),
             samples_left: matches!(
                 self.state,
@@ -1494,6 +1536,90 @@ mod tests {
         );
         assert!(feed(&mut m, 5000, 8.0, 0.2).is_empty());
         assert!(!m.wants_assessment(), "no retry after max_rejections");
+    }
+
+    /// Rejects the running trial (settling at `amp`, measuring at `after`) and waits out the
+    /// back-off of `backoff` samples at amplitude `amp_then`.
+    fn reject(m: &mut AutoMachine, amp: f64, after: f64, backoff: usize, amp_then: f64) {
+        feed(m, 20, amp, 0.2);
+        let s = feed(m, 40, after, 0.2);
+        assert_eq!(
+            s[0].event,
+            Some(AutoEventKind::Rejected),
+            "{:?}",
+            m.status()
+        );
+        assert!(m.take_reset());
+        assert_eq!(feed(m, backoff - 1, amp_then, 0.2), vec![]);
+        assert_eq!(
+            feed(m, 1, amp_then, 0.2),
+            vec![Step::event(AutoEventKind::Retrying)]
+        );
+    }
+
+    #[test]
+    fn after_a_trial_that_grew_the_cycle_the_next_is_judged_against_the_loop_before_it() {
+        let close = |x: Option<f64>, want: f64| (x.unwrap() - want).abs() < 0.02 * want;
+        let mut m = AutoMachine::new(&cfg(), 1.0, 0);
+        // Trial 1: the cycle grows 8 -> 12 and outlives the switch-off (16 afterwards).
+        switch_on(&mut m, 8.0, 0.2);
+        reject(&mut m, 8.0, 12.0, 50, 16.0);
+        let st = m.status();
+        assert_eq!(st.reason, AutoReason::TooLittleReduction);
+        assert_eq!(st.judged_against_trial, Some(1));
+        // Trial 2 halves the cycle it found (16 -> 10, -37 %), but 10 is above the loop before
+        // trial 1 (8): rejected, judged against trial 1's "before".
+        switch_on(&mut m, 16.0, 0.2);
+        let st = m.status();
+        assert_eq!(st.judged_against_trial, Some(1), "{st:?}");
+        assert!(close(st.pv_amp_before, 8.0), "{st:?}");
+        assert!(close(st.pv_amp_at_switch_on, 16.0), "{st:?}");
+        reject(&mut m, 16.0, 10.0, 100, 16.0);
+        let st = m.status();
+        assert_eq!(
+            (st.state, st.reason, st.rejections),
+            (AutoState::Observing, AutoReason::TooLittleReduction, 2)
+        );
+        assert!(st.reduction().unwrap() < 0.0, "judged 8 -> 10: {st:?}");
+        // 10 > 8: still above the yardstick, so it carries on to trial 3, which gets the cycle
+        // below it (16 -> 6 ≤ 0.8 × 8) and is kept.
+        let s = switch_on(&mut m, 16.0, 0.2);
+        assert!(matches!(s.action, Action::SwitchOn(_)));
+        let st = m.status();
+        assert_eq!(st.judged_against_trial, Some(1));
+        assert!(close(st.pv_amp_before, 8.0), "{st:?}");
+        feed(&mut m, 20, 16.0, 0.2);
+        assert_eq!(
+            feed(&mut m, 40, 6.0, 0.2),
+            vec![Step::event(AutoEventKind::Kept)]
+        );
+    }
+
+    #[test]
+    fn a_trial_rejected_without_a_grown_cycle_carries_nothing() {
+        let mut m = AutoMachine::new(&cfg(), 1.0, 0);
+        // 8 -> 7: rejected (12.5 % < 20 %), the cycle did not grow; the loop then cycles at 16.
+        switch_on(&mut m, 8.0, 0.2);
+        reject(&mut m, 8.0, 7.0, 50, 16.0);
+        switch_on(&mut m, 16.0, 0.2);
+        let st = m.status();
+        assert_eq!(st.judged_against_trial, Some(2));
+        assert_eq!(st.pv_amp_before, st.pv_amp_at_switch_on);
+        // 16 -> 10 is kept.
+        feed(&mut m, 20, 16.0, 0.2);
+        assert_eq!(
+            feed(&mut m, 40, 10.0, 0.2),
+            vec![Step::event(AutoEventKind::Kept)]
+        );
+        // And an interruption ends a carry: trial 1 grows, the input goes stale, trial 2 is
+        // judged against its own "before".
+        let mut m = AutoMachine::new(&cfg(), 1.0, 0);
+        switch_on(&mut m, 8.0, 0.2);
+        reject(&mut m, 8.0, 12.0, 50, 16.0);
+        m.on_interruption();
+        m.take_reset();
+        switch_on(&mut m, 16.0, 0.2);
+        assert_eq!(m.status().judged_against_trial, Some(2));
     }
 
     #[test]

@@ -107,6 +107,7 @@ pub fn log_event(ev: &AutoEvent) {
             travel_before = f(st.travel_before),
             travel_after = f(st.travel_after),
             travel_ratio = f(st.travel_ratio()),
+            judged_against_trial = st.judged_against_trial.unwrap_or(0),
             "auto: compensation kept: cycle amplitude reduced within the travel budget"
         ),
         AutoEventKind::Rejected => warn!(
@@ -124,6 +125,7 @@ pub fn log_event(ev: &AutoEvent) {
             travel_before = f(st.travel_before),
             travel_after = f(st.travel_after),
             travel_ratio = f(st.travel_ratio()),
+            judged_against_trial = st.judged_against_trial.unwrap_or(0),
             rejections = st.rejections,
             state = st.state.name(),
             backoff_samples = st.samples_left.unwrap_or(0),
@@ -235,6 +237,8 @@ fn log_switched_on(ev: &AutoEvent, x: EvidenceFields) {
         pv_amp_before = f(st.pv_amp_before),
         pv_amp_raw_before = f(st.pv_amp_raw_before),
         travel_before = f(st.travel_before),
+        pv_amp_at_switch_on = f(st.pv_amp_at_switch_on),
+        judged_against_trial = st.judged_against_trial.unwrap_or(0),
         trial = st.trials,
         "auto: stiction confirmed; compensation switched on"
     );

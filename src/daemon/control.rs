@@ -546,6 +546,12 @@ fn format_auto(l: &LoopStatus, a: &AutoStatus) -> String {
             opt(a.travel_before, 3),
             opt(a.travel_after, 3)
         ));
+        if let Some(k) = a.judged_against_trial.filter(|k| *k != a.trials) {
+            line.push_str(&format!(
+                "  (judged against trial {k}'s before; {} at switch-on)",
+                opt(a.pv_amp_at_switch_on, 3)
+            ));
+        }
     }
     line.push_str(&format!("  trials {} rejected {}", a.trials, a.rejections));
     if let Some(left) = a.samples_left {

@@ -477,23 +477,80 @@ fn auto_mode_compensates_the_kano_loop_of_issue_15() {
             0.42 with a = d/2 and rejected at -19 %) raises the cycle amplitude 0.419 -> 0.730 \
             (+74 %), rejected; the loop keeps cycling after it while the uncompensated twin settles \
             (its cycle is intermittent with noise seed 7). The second trial (T = 346 s, a = 0.62, \
-            switched on at 10033) is kept by auto's judge (0.869 -> 0.680, -22 %, travel x1.41), but \
-            the plant's PV cycle amplitude is 0.643 against the quiet twin's 0.066 (the same with the \
-            merged round-4 model 6e27e61 and the round-5 model 8a9dc6b); docs/auto.md"]
+            switched on at 10033) lowers the cycle it found (0.869 -> 0.680, -22 %), where the \
+            plant's PV cycle amplitude is 0.643 against the quiet twin's 0.066; it was kept until the \
+            judge's carry rule, which judges it against trial 1's before (0.419) and rejects it; the \
+            run ends in back-off, uncompensated (docs/auto.md)"]
 fn auto_mode_compensates_the_noisy_choudhury_loop_of_issue_15() {
-    // issue 15: Choudhury S = 3, J = 1 on K = 2, τ = 60 s, θ = 8 s, PI 0.8 / 60 s, noise 0.3,
-    // T ≈ 350 s.
-    check(
-        &[plant(
-            10,
-            "choudhury",
-            "choudhury",
-            (3.0, 1.0),
-            (2.0, 60.0, 8.0),
-            (0.8, 60.0),
-            0.3,
-            1.0,
-        )],
-        "noisy",
+    check(&[noisy_choudhury()], "noisy");
+}
+
+/// The issue's noisy Choudhury loop: S = 3, J = 1 on K = 2, τ = 60 s, θ = 8 s, PI 0.8 / 60 s,
+/// noise 0.3, T ≈ 350 s (issue 15).
+fn noisy_choudhury() -> Case {
+    plant(
+        10,
+        "choudhury",
+        "choudhury",
+        (3.0, 1.0),
+        (2.0, 60.0, 8.0),
+        (0.8, 60.0),
+        0.3,
+        1.0,
+    )
+}
+
+/// The safety half of the test above, which fails: whatever auto mode decides on the noisy
+/// Choudhury loop, it keeps no compensator under which the plant's PV cycles more than the
+/// uncompensated twin's. Kept ⇒ the plant PV's cycle amplitude after the kept trial's settling is
+/// ≤ 0.8 × the twin's; not kept ⇒ the run ends with no compensation in the command. Before the
+/// judge's carry rule (docs/auto.md, "After a trial that made the cycle grow") the second trial
+/// was kept against the cycle the first had left behind: 0.643 against the twin's 0.066.
+#[test]
+fn auto_mode_keeps_no_compensator_that_leaves_the_noisy_loop_worse_than_its_twin() {
+    let c = noisy_choudhury();
+    let (s, run, _table, log) = run_cases("noisyguard", std::slice::from_ref(&c));
+    let id = c.id + 1;
+    let a = &loop_by_id(&s, id)["auto"];
+    eprintln!("{}", auto_summary(c.tag, a));
+    for l in log
+        .lines()
+        .filter(|l| l.contains("trial rejected") || l.contains("kept"))
+    {
+        eprintln!("{l}");
+    }
+    assert!(a["trials"].as_u64().unwrap() >= 1, "a trial ran: {a:#}");
+    let (rows, twin) = (&run.rows[&id], &run.rows[&c.id]);
+    assert_eq!(rows.len() as u64, SAMPLES);
+    assert!(
+        twin.iter().all(|r| r[col::FK] == 0.0),
+        "the twin is never compensated"
     );
+    let period = a["period_s"].as_f64().unwrap();
+    let on = last_switch_on(&log, id).expect("a switch-on line");
+    let from = on + (2.0 * period) as usize;
+    if a["state"] == "kept" {
+        let (pv, _) = judge_amps(rows, col::PV, from, period);
+        let (pv_twin, _) = judge_amps(twin, col::PV, from, period);
+        eprintln!("kept: plant PV cycle amp {pv:.3} against the twin's {pv_twin:.3}");
+        assert!(pv <= 0.8 * pv_twin, "kept at {pv} against {pv_twin}: {a:#}");
+    } else {
+        let end = from + (4.0 * period) as usize;
+        let (pv, _) = judge_amps(rows, col::PV, end.min(rows.len() - 1), period);
+        let (pv_twin, _) = judge_amps(twin, col::PV, end.min(rows.len() - 1), period);
+        eprintln!(
+            "not kept ({}): from the last trial's end (sample {end}) to the run's, plant PV cycle \
+             amp {pv:.3}, twin {pv_twin:.3}",
+            a["state"]
+        );
+        assert!(
+            ["observing", "backoff", "rejected"].contains(&a["state"].as_str().unwrap()),
+            "{a:#}"
+        );
+        assert_eq!(
+            rows.last().unwrap()[col::FK],
+            0.0,
+            "no compensation at the end"
+        );
+    }
 }
