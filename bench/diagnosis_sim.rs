@@ -2,7 +2,8 @@
 //! of sticky-valve loops and of loops that oscillate for other reasons, and prints every index and
 //! the verdict. This is the data the thresholds that the literature does not fix (Horch's CCF
 //! band, the second-difference gains) were chosen on, before any real data was diagnosed, and,
-//! with the SACAC and StictionGPT data, the weights of the verdict score (docs/diagnosis.md).
+//! with the SACAC and StictionGPT data, the weights of the verdict score
+//! (docs/diagnosis-history.md, issue 7).
 //!
 //! Run: `cargo bench --bench diagnosis_sim` (add `-- --csv` for one CSV line per case; set
 //! `DIAGNOSIS_DESIGN=coupling-score|ngi-score|choudhury` for a design other than the shipped one).

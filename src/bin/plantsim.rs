@@ -131,7 +131,7 @@ enum Command {
         /// loop-type–specific test).
         #[arg(long, value_enum, default_value_t = LoopTypeArg::Auto)]
         loop_type: LoopTypeArg,
-        /// How the indices form the verdict (docs/diagnosis.md compares the designs).
+        /// How the indices form the verdict (docs/diagnosis-history.md compares the designs).
         #[arg(long, value_enum, default_value_t = DesignArg::Shipped)]
         design: DesignArg,
         /// Print JSON instead of a table.
@@ -158,9 +158,10 @@ enum Command {
     /// Generate the labelled simulated corpus and train (or score) the learned verdict.
     ///
     /// Loops first..first+loops of corpus SEED are drawn, simulated with the project's plant and
-    /// diagnosed (docs/diagnosis.md lists the draws). With --train FILE: 5-fold cross-validation
-    /// of the L2 penalty on the training part (index % 5 != 4), refit, score on the held-out part
-    /// (index % 5 == 4), write the model file. Without: score the committed model on the loops.
+    /// diagnosed (src/plant/corpus.rs documents the draws). With --train FILE: 5-fold
+    /// cross-validation of the L2 penalty on the training part (index % 5 != 4), refit, score on
+    /// the held-out part (index % 5 == 4), write the model file. Without: score the committed
+    /// model on the loops.
     ///
     /// Examples:
     ///   plantsim corpus --train src/core/diagnosis/model.json    # the committed model
@@ -186,7 +187,7 @@ enum Command {
         #[arg(long, value_name = "FILE", conflicts_with = "train")]
         model: Option<PathBuf>,
         /// Corpus generator version: 1 = rounds 1-3, 2 = with the round-4 mechanisms
-        /// (docs/diagnosis.md, section 3).
+        /// (docs/diagnosis-history.md, round 4, branch corpus4).
         #[arg(long, default_value_t = stictiond::plant::corpus::CORPUS_VERSION)]
         corpus_version: u32,
         /// Write every loop (spec, gate, features, verdict) as JSON lines here.

@@ -41,7 +41,7 @@ pub struct BoostParams {
     pub monotone: [i8; N_FEATURES],
 }
 
-/// Learning rate of round 3 (fixed in advance, docs/diagnosis.md).
+/// Learning rate of round 3 (fixed in advance, docs/diagnosis-history.md, round 3).
 pub const LEARNING_RATE: f64 = 0.1;
 /// Min leaf size of round 3 (fixed in advance).
 pub const MIN_LEAF: usize = 20;
@@ -54,8 +54,9 @@ pub const DEPTHS: [usize; 3] = [2, 3, 4];
 /// Rounds cross-validated (fixed in advance).
 pub const ROUNDS: [usize; 2] = [100, 300];
 
-/// Round 6's monotone constraints (docs/diagnosis.md, "Round 6 (issue 15): monotone trees"): the
-/// literature indices whose papers give a one-sided rule. +1: more stiction as it rises.
+/// Round 6's monotone constraints (docs/diagnosis-history.md, "Round 6 (issue 15): monotone
+/// trees"): the literature indices whose papers give a one-sided rule. +1: more stiction as it
+/// rises.
 pub const MONOTONE: [(&str, i8); 6] = [
     ("si", 1),
     ("camel_gain", -1),

@@ -1307,7 +1307,7 @@ pub struct BoostCv {
 }
 
 /// Margin by which the boosted trees' best CV balanced accuracy must beat the logistic's to be
-/// shipped (declared before the first CV run, docs/diagnosis.md round 3).
+/// shipped (declared before the first CV run, docs/diagnosis-history.md, round 3).
 pub const BOOST_MARGIN: f64 = 0.02;
 
 /// The first `rounds` trees of both ensembles of a boosted model.

@@ -440,8 +440,8 @@ fn auto_mode_compensates_the_slow_choudhury_loop() {
 // Ignored until round 5: windows of 1000-1700 samples (< 3 square periods) read the square's
 // third harmonic, T ≈ 201 s, and the learned verdict called that stiction (P = 0.92-0.93
 // offline); round 4 (model 6e27e61) made two knocker trials at T = 201 s, both rejected. With
-// round 5's fundamental rule (docs/diagnosis.md, "Round 5 (branch `fundamental`)") and model
-// 8a9dc6b: no trial; auto mode ends observing, verdict inconclusive (score -0.34 over 141
+// round 5's fundamental rule (docs/diagnosis-history.md, "Round 5 (branch `fundamental`)") and
+// model 8a9dc6b: no trial; auto mode ends observing, verdict inconclusive (score -0.34 over 141
 // assessments, last window 10000). The branch's own model still made one trial, so this pass
 // rests on the merged model as much as on the rule.
 fn auto_mode_leaves_a_slow_square_alone() {

@@ -712,7 +712,7 @@ pub fn red_noise_test(
     })
 }
 
-/// The oscillation gates compared in docs/diagnosis.md (issue 15 round 4).
+/// The oscillation gates compared in docs/diagnosis-history.md (issue 15 round 4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Gate {
     /// Round 3's: the band's power share ([`MIN_BAND_FRACTION`], [`MIN_BAND_EXCESS`]).
@@ -725,7 +725,7 @@ enum Gate {
     RedNoise,
 }
 
-/// The gate [`detect`] applies (chosen by the declared rule, docs/diagnosis.md).
+/// The gate [`detect`] applies (chosen by the declared rule, docs/diagnosis-history.md, round 4).
 const SHIPPED_GATE: Gate = Gate::RedNoise;
 
 /// Spectral peaks [`detect`] tests, largest first (Thornhill, Huang & Zhang 2003 test each
@@ -1077,7 +1077,8 @@ mod tests {
     fn white_noise_is_not_oscillating_with_several_peaks_tested() {
         // Testing three peaks must not turn white noise's chance peaks into oscillations; when
         // nothing passes, the report is about the dominant peak. (First-order filtered noise is
-        // another matter: docs/diagnosis.md gives the measured false-positive rates.)
+        // another matter: docs/diagnosis-history.md, rounds 2 and 4, gives the measured
+        // false-positive rates.)
         let mut seed = 5;
         let mut osc = 0;
         for _ in 0..30 {
@@ -1445,7 +1446,7 @@ mod tests {
     #[test]
     fn period_check_set_main_gate() {
         // Main's gate (5b9f383) read 188 of the 192 right when the set was first run; the
-        // floor pins that measurement (docs/diagnosis.md, round 5, branch `fundamental`).
+        // floor pins that measurement (docs/diagnosis-history.md, round 5, branch `fundamental`).
         let right = run_period_check_set("main", &PERIOD_SHAPES, detect_main_on);
         let total = right.iter().filter(|&&r| r).count();
         assert!(total >= 188, "{total} of {}", right.len());

@@ -33,7 +33,7 @@
 //!   above it by construction, and on Gaussian noise it is ≈ 1/K (the exceedances of an
 //!   exponential null with mean ≈ 1/K), so with K < 1000 segments no Gaussian signal could meet
 //!   NGI ≤ 0.001 (the unit test `gaussian_noise_is_gaussian` shows 0.016 at K = 63). See
-//!   docs/diagnosis.md.
+//!   docs/diagnosis-history.md, "Third design round".
 //! * NLI = |max bic² − (robust mean + 2 · robust std of bic²)|, robust statistics over the
 //!   principal domain with the largest and smallest [`TRIM`] (10 %) of the values left out; the
 //!   signal is *nonlinear* if it is non-Gaussian and NLI > [`NLI_THRESHOLD`] (0.01).
@@ -62,7 +62,7 @@ pub const TRIM: f64 = 0.10;
 /// 10⁻¹², i.e. bins about 40 dB below the peak in each of the three spectral factors. (A first
 /// value, 10⁻⁵, suppressed every bin ≈ 17 dB below the peak in each factor — the denominator is
 /// cubic in power — and drove the mean bic² of narrow-band signals to ≈ 0 instead of the
-/// estimator's ≈ 1/K; see docs/diagnosis.md.)
+/// estimator's ≈ 1/K; see docs/diagnosis-history.md, "Third design round".)
 pub const EPSILON: f64 = 1e-12;
 
 const HALF: usize = SEGMENT / 2;

@@ -216,7 +216,7 @@ pub fn prepare() {
 /// Gaussian. The likelihood is a mean over the whole record, smooth in μ: the grid is scored
 /// coarse to fine (every [`COARSE`]-th point, then the points around the best: 40 of 199), which
 /// gave the same maximum as scoring every point on the 10 000 corpus loops and the real data
-/// (docs/diagnosis.md, "Cost").
+/// (docs/diagnosis-history.md, round 1, "Cost").
 fn camel_fit(d: &mut [f64], ll_gauss: f64) -> (f64, f64) {
     let m = d.len() as f64;
     let q = d.iter().map(|v| v * v).sum::<f64>() / m;

@@ -5,7 +5,7 @@
 //! The verdict is built from independent indices, each with thresholds fixed from the literature
 //! or from simulated loops before any real data was looked at; the weights of the verdict score
 //! were chosen on the simulated set and the SACAC/StictionGPT part of the real data, with ISDB held
-//! out (docs/diagnosis.md lists all of them and the protocol):
+//! out (docs/diagnosis-history.md, issue 7, lists all of them and the protocol):
 //!
 //! 1. **Oscillation gate** — ACF regularity of the control error (Thornhill et al. 2003,
 //!    [`crate::analysis::oscillation`]). A loop that does not oscillate has no stiction limit cycle:
@@ -19,7 +19,7 @@
 //! 5. **NGI/NLI** — Choudhury et al.'s (2004) squared bicoherence over the bifrequency plane with
 //!    their non-Gaussianity and nonlinearity indices ([`bicoherence`]). Reported for every
 //!    oscillating loop; it votes only in the designs [`Design::NgiScore`] and [`Design::Choudhury`],
-//!    which lost to the shipped one on the development set (docs/diagnosis.md).
+//!    which lost to the shipped one on the development set (docs/diagnosis-history.md).
 //!
 //! Each index votes stiction / no stiction / undetermined, and also gives a signed *evidence* in
 //! [−1, 1]: linear between its no-stiction threshold (−1) and its stiction threshold (+1), clamped.
@@ -228,7 +228,8 @@ impl Default for Thresholds {
     }
 }
 
-/// How the indices are combined into a verdict (the designs compared in docs/diagnosis.md).
+/// How the indices are combined into a verdict (the designs compared in
+/// docs/diagnosis-history.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Design {
