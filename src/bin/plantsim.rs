@@ -159,9 +159,11 @@ enum Command {
     ///
     /// Loops first..first+loops of corpus SEED are drawn, simulated with the project's plant and
     /// diagnosed (src/plant/corpus.rs documents the draws). With --train FILE: 5-fold
-    /// cross-validation of the L2 penalty on the training part (index % 5 != 4), refit, score on
-    /// the held-out part (index % 5 == 4), write the model file. Without: score the committed
-    /// model on the loops.
+    /// cross-validation on the training part (index % 5 != 4) of the logistic model's L2 penalty
+    /// and of the boosted trees' depth and rounds, the selection rule of docs/diagnosis.md
+    /// (trees iff their CV balanced accuracy beats the logistic's by 0.02), refit, score on the
+    /// held-out part (index % 5 == 4), write the model file. Without: score the committed model
+    /// on the loops.
     ///
     /// Examples:
     ///   plantsim corpus --train src/core/diagnosis/model.json    # the committed model
@@ -290,8 +292,8 @@ enum DesignArg {
     NgiScore,
     /// (A) Choudhury et al.'s rule: nonlinear (NGI > 0.001, NLI > 0.01) and oscillating.
     Choudhury,
-    /// The learned verdict (issue 15): band-pass oscillation detection, logistic regression
-    /// trained on the simulated corpus.
+    /// The learned verdict (issue 15, shipped): band-pass oscillation detection, then the
+    /// committed model trained on the simulated corpus (gradient-boosted trees since round 3).
     Learned,
 }
 

@@ -222,8 +222,9 @@ pub struct Evidence {
     pub diagnosis: diagnosis::Reason,
     /// Indices voting stiction and no stiction.
     pub votes: [usize; 2],
-    /// Weighted evidence score in [−1, 1] the verdict came from (stiction at ≥ the threshold,
-    /// no stiction at ≤ its negative; `None` unless the loop oscillates).
+    /// Score in [−1, 1] the verdict came from: 2P − 1 for the learned design (P = P(stiction)),
+    /// the weighted evidence score for the rule-based ones (stiction at ≥ the threshold, no
+    /// stiction at ≤ its negative; `None` unless the loop oscillates).
     pub score: Option<f64>,
     /// Samples diagnosed (the assessment window).
     pub window: usize,

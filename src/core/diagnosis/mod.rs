@@ -2,10 +2,18 @@
 //! oscillation caused by a sticky valve, how large is the stiction, and which compensator with which
 //! parameters to try.
 //!
-//! The verdict is built from independent indices, each with thresholds fixed from the literature
-//! or from simulated loops before any real data was looked at; the weights of the verdict score
-//! were chosen on the simulated set and the SACAC/StictionGPT part of the real data, with ISDB held
-//! out (docs/diagnosis-history.md, issue 7, lists all of them and the protocol):
+//! **The shipped design is [`Design::Learned`]** (issue 15, docs/diagnosis.md): the band-pass
+//! oscillation gate ([`crate::analysis::oscillation::detect`]), then the literature indices below
+//! and the other features of [`features`] (Kano's stuck share, Yamashita's shapes, Hammerstein
+//! identification, cycle shape and quality), then the committed model ([`model`], boosted trees
+//! trained on the simulated corpus) gives P(stiction): *stiction* at ≥ 0.7, *no stiction* at ≤ 0.3,
+//! *inconclusive* between, with each feature's contribution.
+//!
+//! The rule-based designs of issue 7 (`--design coupling-score | ngi-score | choudhury`) build the
+//! verdict from the indices' votes, each with thresholds fixed from the literature or from simulated
+//! loops before any real data was looked at; the weights of their score were chosen on the
+//! simulated set and the SACAC/StictionGPT part of the real data, with ISDB held out
+//! (docs/diagnosis-history.md, issue 7, lists all of them and the protocol):
 //!
 //! 1. **Oscillation gate** — ACF regularity of the control error (Thornhill et al. 2003,
 //!    [`crate::analysis::oscillation`]). A loop that does not oscillate has no stiction limit cycle:
@@ -21,8 +29,9 @@
 //!    oscillating loop; it votes only in the designs [`Design::NgiScore`] and [`Design::Choudhury`],
 //!    which lost to the shipped one on the development set (docs/diagnosis-history.md).
 //!
-//! Each index votes stiction / no stiction / undetermined, and also gives a signed *evidence* in
-//! [−1, 1]: linear between its no-stiction threshold (−1) and its stiction threshold (+1), clamped.
+//! In those designs each index votes stiction / no stiction / undetermined, and also gives a signed
+//! *evidence* in [−1, 1]: linear between its no-stiction threshold (−1) and its stiction threshold
+//! (+1), clamped.
 //! The verdict is a weighted mean of the evidence of the indices that could be computed
 //! ([`EvidenceWeights`]: the curve fit weighs [`SHAPE_WEIGHT`], the loop-type–specific test of
 //! Horch [`PHASE_WEIGHT`], the coupling test [`COUPLING_WEIGHT`]): *stiction* if the score is at least
