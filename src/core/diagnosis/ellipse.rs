@@ -30,22 +30,30 @@ pub struct ApparentStiction {
     pub phase: f64,
 }
 
-/// Least-squares (cos, sin) coefficients of frequency `w` rad/sample over `x`.
-fn harmonic(x: &[f64], w: f64) -> (f64, f64) {
-    let (mut cc, mut ss, mut cs, mut xc, mut xs) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    for (t, &v) in x.iter().enumerate() {
+/// Least-squares (cos, sin) coefficients of frequency `w` rad/sample over `x` and over `y` (of the
+/// same length), in one pass: both fits use the same `sin_cos(w·t)` values and the same normal
+/// equations (their sums `Σc²`, `Σs²`, `Σcs` run over the same values in the same order), so each
+/// coefficient is bit for bit what a separate fit of that series gives, at half the `sin_cos` calls.
+fn harmonics(x: &[f64], y: &[f64], w: f64) -> [(f64, f64); 2] {
+    let n = x.len().min(y.len());
+    let (mut cc, mut ss, mut cs) = (0.0, 0.0, 0.0);
+    let (mut xc, mut xs, mut yc, mut ys) = (0.0, 0.0, 0.0, 0.0);
+    for (t, (&u, &v)) in x[..n].iter().zip(&y[..n]).enumerate() {
         let (s, c) = (w * t as f64).sin_cos();
         cc += c * c;
         ss += s * s;
         cs += c * s;
-        xc += v * c;
-        xs += v * s;
+        xc += u * c;
+        xs += u * s;
+        yc += v * c;
+        ys += v * s;
     }
     let det = cc * ss - cs * cs;
     if det.abs() < 1e-12 {
-        return (0.0, 0.0);
+        return [(0.0, 0.0); 2];
     }
-    ((xc * ss - xs * cs) / det, (xs * cc - xc * cs) / det)
+    let solve = |vc: f64, vs: f64| ((vc * ss - vs * cs) / det, (vs * cc - vc * cs) / det);
+    [solve(xc, xs), solve(yc, ys)]
 }
 
 /// The ellipse of zero-mean `op` and `pv` at period `period` samples; `integrating` uses the rate of
@@ -63,8 +71,7 @@ pub fn apparent_stiction(
     let whole = ((n as f64 / period).floor() * period).round() as usize;
     let whole = whole.clamp(1, n);
     let w = 2.0 * std::f64::consts::PI / period;
-    let (oc, os) = harmonic(&op[..whole], w);
-    let (pc, ps) = harmonic(&pv[..whole], w);
+    let [(oc, os), (pc, ps)] = harmonics(&op[..whole], &pv[..whole], w);
     // x = a cos + b sin = R cos(ωt − θ), θ = atan2(b, a).
     let (ra, ta) = (oc.hypot(os), os.atan2(oc));
     let (rb, tb) = (pc.hypot(ps), ps.atan2(pc));
@@ -95,6 +102,61 @@ pub fn apparent_stiction(
 mod tests {
     use super::*;
     use std::f64::consts::PI;
+
+    /// The fit of one series as it was before [`harmonics`] (one pass per series).
+    fn harmonic_alone(x: &[f64], w: f64) -> (f64, f64) {
+        let (mut cc, mut ss, mut cs, mut xc, mut xs) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for (t, &v) in x.iter().enumerate() {
+            let (s, c) = (w * t as f64).sin_cos();
+            cc += c * c;
+            ss += s * s;
+            cs += c * s;
+            xc += v * c;
+            xs += v * s;
+        }
+        let det = cc * ss - cs * cs;
+        if det.abs() < 1e-12 {
+            return (0.0, 0.0);
+        }
+        ((xc * ss - xs * cs) / det, (xs * cc - xc * cs) / det)
+    }
+
+    #[test]
+    fn fitting_both_series_in_one_pass_gives_each_separate_fit_bit_for_bit() {
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut noise = || {
+            seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut checked = 0;
+        for &(p, n) in &[
+            (50.0, 1000),
+            (37.3, 2000),
+            (123.7, 1999),
+            (8.5, 300),
+            (611.0, 2000),
+        ] {
+            let w = 2.0 * PI / p;
+            let op: Vec<f64> = (0..n)
+                .map(|k| 3.0 * (w * k as f64).cos() + noise())
+                .collect();
+            let pv: Vec<f64> = (0..n)
+                .map(|k| 7.0 * (w * k as f64 - 0.4).cos().signum() + 2.0 * noise())
+                .collect();
+            for whole in [n, n - 7, (n as f64 / p).floor() as usize * p as usize] {
+                let [a, b] = harmonics(&op[..whole], &pv[..whole], w);
+                let (a0, b0) = (
+                    harmonic_alone(&op[..whole], w),
+                    harmonic_alone(&pv[..whole], w),
+                );
+                for (new, old) in [(a.0, a0.0), (a.1, a0.1), (b.0, b0.0), (b.1, b0.1)] {
+                    assert_eq!(new.to_bits(), old.to_bits(), "p {p}, {whole} samples");
+                    checked += 1;
+                }
+            }
+        }
+        assert_eq!(checked, 60);
+    }
 
     #[test]
     fn width_of_a_known_ellipse() {
