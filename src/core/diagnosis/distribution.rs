@@ -222,26 +222,24 @@ fn camel_fit(d: &mut [f64], ll_gauss: f64) -> (f64, f64) {
     let q = d.iter().map(|v| v * v).sum::<f64>() / m;
     d.iter_mut().for_each(|v| *v = v.abs());
     let a = d.iter().sum::<f64>() / m;
-    // Coarse grid: i = 1, 1 + COARSE, …, then MU_STEPS − 1; scored LANES at a time (the last
-    // pass padded with the last point again).
-    let mut coarse = [0usize; COARSE_POINTS.div_ceil(LANES) * LANES];
+    // Coarse grid: i = 1, 1 + COARSE, …, then MU_STEPS − 1.
+    let mut coarse = [0usize; COARSE_POINTS];
     for (j, c) in coarse.iter_mut().enumerate() {
         *c = (1 + j * COARSE).min(MU_STEPS - 1);
     }
+    let mut ll_coarse = [0.0; COARSE_POINTS];
+    camel_points(d, q, a, &coarse, &mut ll_coarse);
     let (mut best_i, mut best_c) = (0usize, f64::NEG_INFINITY);
-    for chunk in coarse.chunks(LANES) {
-        let ll = camel_lanes(d, q, a, chunk);
-        for (&i, &l) in chunk.iter().zip(&ll) {
-            if l > best_c {
-                best_c = l;
-                best_i = i;
-            }
+    for (&i, &l) in coarse.iter().zip(&ll_coarse) {
+        if l > best_c {
+            best_c = l;
+            best_i = i;
         }
     }
     let lo = best_i.saturating_sub(COARSE).max(1);
     let hi = (best_i + COARSE).min(MU_STEPS - 1);
-    // Fine grid: lo..=hi but best_i (scored already; at most 2·COARSE points), LANES at a time
-    // (the last pass padded with the last point again), then compared in grid order.
+    // Fine grid: lo..=hi but best_i (scored already; at most 2·COARSE points), then compared in
+    // grid order.
     let mut fine = [0usize; 2 * COARSE];
     let mut nf = 0;
     for i in (lo..=hi).filter(|&i| i != best_i) {
@@ -249,15 +247,7 @@ fn camel_fit(d: &mut [f64], ll_gauss: f64) -> (f64, f64) {
         nf += 1;
     }
     let mut ll_fine = [0.0; 2 * COARSE];
-    for c0 in (0..nf).step_by(LANES) {
-        let mut chunk = [0usize; LANES];
-        for (j, c) in chunk.iter_mut().enumerate() {
-            *c = fine[(c0 + j).min(nf - 1)];
-        }
-        let ll = camel_lanes(d, q, a, &chunk);
-        let take = LANES.min(nf - c0);
-        ll_fine[c0..c0 + take].copy_from_slice(&ll[..take]);
-    }
+    camel_points(d, q, a, &fine[..nf], &mut ll_fine[..nf]);
     let (mut best, mut best_mu) = (ll_gauss, 0.0);
     let mut f = 0;
     for i in lo..=hi {
@@ -275,9 +265,26 @@ fn camel_fit(d: &mut [f64], ll_gauss: f64) -> (f64, f64) {
     (best, best_mu)
 }
 
-/// [`camel_log_likelihoods`] at the grid points `idx` (exactly [`LANES`] of them).
-fn camel_lanes(d: &[f64], q: f64, a: f64, idx: &[usize]) -> [f64; LANES] {
-    let mut mus = [0.0; LANES];
+/// [`camel_log_likelihoods`] at the grid points `idx` into `ll`: [`LANES`] points per pass, the
+/// rest two and one at a time (no pass scores a point twice).
+fn camel_points(d: &[f64], q: f64, a: f64, idx: &[usize], ll: &mut [f64]) {
+    let mut c0 = 0;
+    while idx.len() - c0 >= LANES {
+        ll[c0..c0 + LANES].copy_from_slice(&camel_lanes::<LANES>(d, q, a, &idx[c0..]));
+        c0 += LANES;
+    }
+    if idx.len() - c0 >= 2 {
+        ll[c0..c0 + 2].copy_from_slice(&camel_lanes::<2>(d, q, a, &idx[c0..]));
+        c0 += 2;
+    }
+    if idx.len() > c0 {
+        ll[c0] = camel_lanes::<1>(d, q, a, &idx[c0..])[0];
+    }
+}
+
+/// [`camel_log_likelihoods`] at the first `K` grid points of `idx`.
+fn camel_lanes<const K: usize>(d: &[f64], q: f64, a: f64, idx: &[usize]) -> [f64; K] {
+    let mut mus = [0.0; K];
     for (mu, &i) in mus.iter_mut().zip(idx) {
         *mu = i as f64 * MU_STEP;
     }
