@@ -165,6 +165,8 @@ pub struct CycleScratch {
     light: Vec<f64>,
     zc: Vec<f64>,
     up: Vec<bool>,
+    /// Samples and crossings of the last [`characterise`] call (0 after a [`half_cycles`] call).
+    characterised: (usize, usize),
 }
 
 impl CycleScratch {
@@ -175,6 +177,7 @@ impl CycleScratch {
             light: vec![0.0; capacity.max(1)],
             zc: vec![0.0; capacity / 2 + 2],
             up: vec![false; capacity / 2 + 2],
+            characterised: (0, 0),
         }
     }
 
@@ -188,6 +191,15 @@ impl CycleScratch {
     pub fn crossings(&self, n: usize) -> (&[f64], &[bool]) {
         (&self.zc[..n], &self.up[..n])
     }
+
+    /// The signal of the last [`characterise`] call lightly smoothed (its T/30 average) and its
+    /// half-cycle boundaries: what [`half_cycles`] and the same smoothing of that signal with the
+    /// same period hint give again. Empty until a `characterise` call and after a `half_cycles`
+    /// call.
+    pub fn characterised(&self) -> (&[f64], &[f64]) {
+        let (n, nzc) = self.characterised;
+        (&self.light[..n], &self.zc[..nzc])
+    }
 }
 
 /// Half-width of the smoothing window used to find cycles of a signal with period `period` samples:
@@ -200,6 +212,7 @@ pub fn smoothing_half_width(period: f64) -> usize {
 /// hysteresis of a quarter of its standard deviation, and writes them into `s`. Returns the number of
 /// crossings.
 pub fn half_cycles(x: &[f64], period_hint: f64, s: &mut CycleScratch) -> usize {
+    s.characterised = (0, 0);
     let n = x.len().min(s.smooth.len());
     smooth_into(&x[..n], smoothing_half_width(period_hint), &mut s.smooth);
     let band = 0.25 * std_dev(&s.smooth[..n]);
@@ -214,6 +227,7 @@ pub fn characterise(x: &[f64], period_hint: f64, s: &mut CycleScratch) -> Option
     let nzc = half_cycles(x, period_hint, s);
     let n = x.len().min(s.smooth.len());
     smooth_into(&x[..n], (period_hint / 60.0).round() as usize, &mut s.light);
+    s.characterised = (n, nzc);
     let (mut a_sum, mut a_sq, mut p_sum, mut p_sq, mut cycles) = (0.0, 0.0, 0.0, 0.0, 0usize);
     let mut last_up: Option<f64> = None;
     for i in 0..nzc {

@@ -48,6 +48,25 @@ pub fn curve_fit(
     let nzc = half_cycles(&x[..n], period, s);
     smooth_into(&x[..n], (period / 60.0).round() as usize, light);
     let (zc, _) = s.crossings(nzc);
+    fit_half_cycles(&light[..n], zc)
+}
+
+/// [`curve_fit`] of the signal of the last [`characterise`] call on `s`, with its period hint:
+/// that call smoothed the signal and found its half cycles just as `curve_fit` does (the same
+/// calls on the same samples), so this gives the same fit bit for bit without doing it again
+/// (when `s` and the signal's buffer are at least as long as it, as a [`Workspace`]'s are).
+///
+/// [`characterise`]: crate::analysis::oscillation::characterise
+/// [`Workspace`]: crate::diagnosis::Workspace
+pub fn curve_fit_characterised(s: &CycleScratch) -> Option<CurveFit> {
+    let (light, zc) = s.characterised();
+    fit_half_cycles(light, zc)
+}
+
+/// The fit over the half cycles between consecutive crossings `zc` of the lightly smoothed
+/// signal `light`.
+fn fit_half_cycles(light: &[f64], zc: &[f64]) -> Option<CurveFit> {
+    let n = light.len();
     let (mut sse_s, mut sse_t, mut count, mut halves) = (0.0, 0.0, 0usize, 0usize);
     for w in zc.windows(2) {
         let (z0, z1) = (w[0], w[1]);
@@ -156,5 +175,53 @@ mod tests {
             })
             .collect();
         assert!(run(&x, p).si > 0.6);
+    }
+
+    #[test]
+    fn fit_after_characterise_equals_a_fresh_fit_bit_for_bit() {
+        use crate::analysis::oscillation::characterise;
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut noise = || {
+            seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let bits = |f: CurveFit| {
+            (
+                f.si.to_bits(),
+                f.mse_sine.to_bits(),
+                f.mse_triangle.to_bits(),
+                f.half_cycles,
+            )
+        };
+        let capacity = 2000;
+        let mut s = CycleScratch::new(capacity);
+        let (mut fresh, mut light) = (CycleScratch::new(capacity), vec![0.0; capacity]);
+        let mut fitted = 0;
+        for j in 0..40 {
+            let n = [2000, 1999, 700, 1234, 300][j % 5];
+            let p = [80.0, 23.5, 151.3, 9.0, 400.0, 61.7, 33.3, 120.0][j % 8];
+            let hint = p * [1.0, 0.8, 1.3, 1.0][j % 4];
+            let level = [0.0, 0.1, 0.5, 1.5][j % 4];
+            let x: Vec<f64> = (0..n)
+                .map(|k| {
+                    let ph = (k as f64 / p + 0.1 * j as f64).fract();
+                    let clean = match j % 3 {
+                        0 => (2.0 * PI * ph).sin(),
+                        1 => 1.0 - 4.0 * (ph - 0.5).abs(),
+                        _ => (2.0 * PI * ph).sin().signum() * 0.7,
+                    };
+                    clean + level * noise()
+                })
+                .collect();
+            characterise(&x, hint, &mut s);
+            let kept = curve_fit_characterised(&s);
+            let again = curve_fit(&x, hint, &mut fresh, &mut light);
+            assert_eq!(kept.map(bits), again.map(bits), "series {j}");
+            fitted += usize::from(kept.is_some());
+        }
+        assert!(fitted >= 30, "{fitted} of 40 series fitted");
+        // After half_cycles alone (no light smoothing) there is nothing to fit from.
+        half_cycles(&[0.0; 100], 20.0, &mut s);
+        assert_eq!(curve_fit_characterised(&s), None);
     }
 }

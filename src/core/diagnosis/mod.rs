@@ -684,13 +684,13 @@ fn diagnose_series(
         d.reason = reason;
         return d;
     }
-    let Some(period) = oscillation_of(&mut d, sp, pv, op, h, cfg, ws, known) else {
+    let Some((period, fits)) = oscillation_of(&mut d, sp, pv, op, h, cfg, ws, known) else {
         d.verdict = Verdict::NoStiction;
         d.reason = Reason::NoOscillation;
         return d;
     };
     let learned = cfg.design == Design::Learned;
-    shape_indices(&mut d, n, period, cfg, ws);
+    shape_indices(&mut d, n, period, fits, cfg, ws);
     nonlinearity_indices(&mut d, n, period, learned, ws);
     let integrating = cfg.loop_type == LoopType::Integrating;
     d.apparent_stiction = ellipse::apparent_stiction(&ws.op[..n], &ws.pv[..n], period, integrating);
@@ -773,9 +773,17 @@ fn error_spread(sp: &[f64], pv: &[f64]) -> f64 {
     (ss / n as f64).sqrt()
 }
 
+/// He et al.'s curve fits of OP and of PV (each where the loop type asks for it).
+#[derive(Clone, Copy)]
+struct CurveFits {
+    op: Option<CurveFit>,
+    pv: Option<CurveFit>,
+}
+
 /// Detects and characterises the oscillation of the control error into `d.oscillation`; leaves
 /// the detrended error in `ws.e` and the detrended PV and OP in `ws.pv`, `ws.op`. Returns the
-/// period in samples if the loop oscillates.
+/// period in samples if the loop oscillates, and the curve fits of PV and OP: each is fitted right
+/// after its characterisation, from the same smoothing and half cycles.
 #[allow(clippy::too_many_arguments)]
 fn oscillation_of(
     d: &mut Diagnosis,
@@ -786,7 +794,7 @@ fn oscillation_of(
     cfg: &DiagnosisConfig,
     ws: &mut Workspace,
     known: Option<Detection>,
-) -> Option<f64> {
+) -> Option<(f64, CurveFits)> {
     let n = d.samples;
     for i in 0..n {
         ws.a[i] = sp[i] - pv[i];
@@ -831,17 +839,31 @@ fn oscillation_of(
         }
         .scaled(h),
     );
+    let (fit_op, fit_pv) = match cfg.loop_type {
+        LoopType::SelfRegulating => (true, false),
+        LoopType::Integrating => (false, true),
+        LoopType::Unknown => (true, true),
+    };
+    let mut fits = CurveFits { op: None, pv: None };
     d.oscillation.pv = characterise(&ws.pv[..n], period, &mut ws.cycles).map(|c| seconds(c, h));
+    if fit_pv {
+        fits.pv = curve_fit::curve_fit_characterised(&ws.cycles);
+    }
     d.oscillation.op = characterise(&ws.op[..n], period, &mut ws.cycles).map(|c| seconds(c, h));
-    Some(period)
+    if fit_op {
+        fits.op = curve_fit::curve_fit_characterised(&ws.cycles);
+    }
+    Some((period, fits))
 }
 
-/// The shape and correlation indices: He et al.'s curve fit, Horch's cross-correlation and the
-/// second-difference test (each where the loop type or the learned design asks for it).
+/// The shape and correlation indices: He et al.'s curve fit (from `fits`), Horch's
+/// cross-correlation and the second-difference test (each where the loop type or the learned
+/// design asks for it).
 fn shape_indices(
     d: &mut Diagnosis,
     n: usize,
     period: f64,
+    fits: CurveFits,
     cfg: &DiagnosisConfig,
     ws: &mut Workspace,
 ) {
@@ -852,16 +874,14 @@ fn shape_indices(
         vote: vote_between(fit.si, t.si_no_stiction, t.si_stiction),
         evidence: evidence_between(fit.si, t.si_no_stiction, t.si_stiction),
     };
-    let fit_op = |ws: &mut Workspace| {
-        curve_fit::curve_fit(&ws.op[..n], period, &mut ws.cycles, &mut ws.b).map(|f| shape(f, "op"))
-    };
-    let fit_pv = |ws: &mut Workspace| {
-        curve_fit::curve_fit(&ws.pv[..n], period, &mut ws.cycles, &mut ws.b).map(|f| shape(f, "pv"))
-    };
+    let (fit_op, fit_pv) = (
+        fits.op.map(|f| shape(f, "op")),
+        fits.pv.map(|f| shape(f, "pv")),
+    );
     d.indices.curve_fit = match cfg.loop_type {
-        LoopType::SelfRegulating => fit_op(ws),
-        LoopType::Integrating => fit_pv(ws),
-        LoopType::Unknown => match (fit_op(ws), fit_pv(ws)) {
+        LoopType::SelfRegulating => fit_op,
+        LoopType::Integrating => fit_pv,
+        LoopType::Unknown => match (fit_op, fit_pv) {
             (Some(a), Some(b)) => Some(if b.result.fit.si > a.result.fit.si {
                 b
             } else {
