@@ -124,17 +124,18 @@ const LANES: usize = 4;
 /// `log(½e^{−u/2s²} + ½e^{−v/2s²}) = −(|x| − μ)²/2s² + log(½ + ½e^{−2|x|μ/s²})`, whose first term
 /// only needs `q` and `a`. One pass over `ax` scores all `K` positions; each position's sum runs
 /// over the samples in their order, as `Iterator::sum` does, so its value does not depend on `K`.
+#[inline(always)]
 fn camel_log_likelihoods<const K: usize>(ax: &[f64], q: f64, a: f64, mus: [f64; K]) -> [f64; K] {
     let c = mus.map(|mu| 2.0 * mu / (1.0 - mu * mu));
     let t = mix_table();
-    // `Iterator::sum` of f64 starts from −0.0. The sums are carried through the fold by value,
-    // so that they stay in registers.
-    let mix = ax.iter().fold([-0.0; K], |mut mix, &x| {
+    // `Iterator::sum` of f64 starts from −0.0. A plain loop (not `Iterator::fold`, which the
+    // AVX2 build of this function would call rather than inline): the sums stay in registers.
+    let mut mix = [-0.0; K];
+    for &x in ax {
         for k in 0..K {
             mix[k] += t.at(c[k] * x);
         }
-        mix
-    });
+    }
     let mut ll = [0.0; K];
     for k in 0..K {
         let mu = mus[k];
@@ -270,7 +271,7 @@ fn camel_fit(d: &mut [f64], ll_gauss: f64) -> (f64, f64) {
 fn camel_points(d: &[f64], q: f64, a: f64, idx: &[usize], ll: &mut [f64]) {
     let mut c0 = 0;
     while idx.len() - c0 >= LANES {
-        ll[c0..c0 + LANES].copy_from_slice(&camel_lanes::<LANES>(d, q, a, &idx[c0..]));
+        ll[c0..c0 + LANES].copy_from_slice(&camel_lanes_wide(d, q, a, &idx[c0..]));
         c0 += LANES;
     }
     if idx.len() - c0 >= 2 {
@@ -282,7 +283,27 @@ fn camel_points(d: &[f64], q: f64, a: f64, idx: &[usize], ll: &mut [f64]) {
     }
 }
 
+/// [`camel_lanes`] of [`LANES`] points, in 256-bit vectors where the CPU has AVX2: the same IEEE
+/// operations in the same order for each point (Rust never fuses a multiply and an add, whatever
+/// the target features), so the same values, four lanes to a vector instead of two.
+fn camel_lanes_wide(d: &[f64], q: f64, a: f64, idx: &[usize]) -> [f64; LANES] {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { camel_lanes_avx2(d, q, a, idx) };
+    }
+    camel_lanes::<LANES>(d, q, a, idx)
+}
+
+/// [`camel_lanes`] of [`LANES`] points compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn camel_lanes_avx2(d: &[f64], q: f64, a: f64, idx: &[usize]) -> [f64; LANES] {
+    camel_lanes::<LANES>(d, q, a, idx)
+}
+
 /// [`camel_log_likelihoods`] at the first `K` grid points of `idx`.
+#[inline(always)]
 fn camel_lanes<const K: usize>(d: &[f64], q: f64, a: f64, idx: &[usize]) -> [f64; K] {
     let mut mus = [0.0; K];
     for (mu, &i) in mus.iter_mut().zip(idx) {
@@ -456,6 +477,29 @@ mod tests {
         // The series reach the Gaussian (μ = 0, the grid's low end) and the grid's last point.
         assert!(mus.contains(&0.0), "{mus:?}");
         assert!(mus.contains(&((MU_STEPS - 1) as f64 * MU_STEP)), "{mus:?}");
+    }
+
+    #[test]
+    fn wide_lanes_give_the_portable_lanes_bit_for_bit() {
+        // On a CPU with AVX2 camel_lanes_wide runs the AVX2 build; camel_lanes is the portable one.
+        let mut noise = uniform_noise(42u64);
+        for j in 0..12 {
+            let n = [5, 333, 2000][j % 3];
+            let d: Vec<f64> = (0..n)
+                .map(|k| ((k as f64 * (0.02 + 0.01 * j as f64)).sin() + 0.4 * noise()).abs())
+                .collect();
+            let (q, a) = (d.iter().map(|v| v * v).sum::<f64>() / n as f64, 0.8);
+            for first in [1, 97, 196] {
+                let idx = [first, first + 1, first + 2, first + 3];
+                let wide = camel_lanes_wide(&d, q, a, &idx);
+                let portable = camel_lanes::<LANES>(&d, q, a, &idx);
+                assert_eq!(
+                    wide.map(f64::to_bits),
+                    portable.map(f64::to_bits),
+                    "series {j}"
+                );
+            }
+        }
     }
 
     #[test]
