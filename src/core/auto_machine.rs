@@ -45,14 +45,15 @@
 //! sticky valve the stem moves less than the command, so this is the conservative side).
 //!
 //! **A trial that made the cycle grow is not the next trial's yardstick.** When a trial is
-//! rejected with a larger cycle amplitude than it was judged against, the cycle measured before
+//! rejected with a cycle amplitude that grew as much as a kept trial's must fall (before ≤
+//! (1 − `min_reduction`) × after: the mirror image of the keep rule), the cycle measured before
 //! the next trial may be the one that trial left behind (a knock can restart or enlarge a
 //! stick-slip cycle that then outlives the switch-off). The next trial is then judged against the
 //! smaller of its own "before" and the rejected trial's (status `judged_against_trial`). The
 //! carry holds for that next trial only, and goes on to the one after only if that trial, too,
-//! ends with a cycle above the yardstick; an input interruption ends it. (An assessment that sees
-//! no oscillation does not end it: right after a rejection the window is short, and a slow cycle
-//! reads as `too_few_periods`.)
+//! ends with a cycle grown against the yardstick; an input interruption ends it. (An assessment
+//! that sees no oscillation does not end it: right after a rejection the window is short, and a
+//! slow cycle reads as `too_few_periods`.)
 
 use crate::analysis::oscillation::{NotOscillating, MIN_RECORD_PERIODS};
 use crate::compensator::Method;
@@ -900,8 +901,10 @@ impl AutoMachine {
         let before = self.before.unwrap_or(after);
         let reduced = after.pv_amp <= (1.0 - self.cfg.min_reduction) * before.pv_amp;
         // A grown cycle may outlive the switch-off: the next trial must beat this yardstick too.
-        self.carried = (after.pv_amp > before.pv_amp)
-            .then(|| (before, self.judged_against.unwrap_or(self.trials)));
+        // Grown is the mirror image of reduced (before ≤ (1 − min_reduction)·after), so that the
+        // cycle-to-cycle spread of a noisy loop does not count as growth.
+        let grew = before.pv_amp <= (1.0 - self.cfg.min_reduction) * after.pv_amp;
+        self.carried = grew.then(|| (before, self.judged_against.unwrap_or(self.trials)));
         let travel_ok = after.travel <= self.cfg.max_travel_ratio * before.travel;
         // The cycle may fall while the compensator adds fast variability (its own PV ripple)
         // that the low-pass does not see: the raw amplitude must not rise.
@@ -1568,21 +1571,21 @@ mod tests {
         let st = m.status();
         assert_eq!(st.reason, AutoReason::TooLittleReduction);
         assert_eq!(st.judged_against_trial, Some(1));
-        // Trial 2 halves the cycle it found (16 -> 10, -37 %), but 10 is above the loop before
+        // Trial 2 lowers the cycle it found (16 -> 11, -31 %), but 11 is above the loop before
         // trial 1 (8): rejected, judged against trial 1's "before".
         switch_on(&mut m, 16.0, 0.2);
         let st = m.status();
         assert_eq!(st.judged_against_trial, Some(1), "{st:?}");
         assert!(close(st.pv_amp_before, 8.0), "{st:?}");
         assert!(close(st.pv_amp_at_switch_on, 16.0), "{st:?}");
-        reject(&mut m, 16.0, 10.0, 100, 16.0);
+        reject(&mut m, 16.0, 11.0, 100, 16.0);
         let st = m.status();
         assert_eq!(
             (st.state, st.reason, st.rejections),
             (AutoState::Observing, AutoReason::TooLittleReduction, 2)
         );
-        assert!(st.reduction().unwrap() < 0.0, "judged 8 -> 10: {st:?}");
-        // 10 > 8: still above the yardstick, so it carries on to trial 3, which gets the cycle
+        assert!(st.reduction().unwrap() < 0.0, "judged 8 -> 11: {st:?}");
+        // 8 ≤ 0.8 × 11: grown against the yardstick, so it carries on to trial 3, which gets the cycle
         // below it (16 -> 6 ≤ 0.8 × 8) and is kept.
         let s = switch_on(&mut m, 16.0, 0.2);
         assert!(matches!(s.action, Action::SwitchOn(_)));
@@ -1612,6 +1615,12 @@ mod tests {
             feed(&mut m, 40, 10.0, 0.2),
             vec![Step::event(AutoEventKind::Kept)]
         );
+        // Nor does one whose cycle grew less than a kept trial's must fall: 8 -> 9 (8 > 0.8 × 9).
+        let mut m = AutoMachine::new(&cfg(), 1.0, 0);
+        switch_on(&mut m, 8.0, 0.2);
+        reject(&mut m, 8.0, 9.0, 50, 16.0);
+        switch_on(&mut m, 16.0, 0.2);
+        assert_eq!(m.status().judged_against_trial, Some(2));
         // And an interruption ends a carry: trial 1 grows, the input goes stale, trial 2 is
         // judged against its own "before".
         let mut m = AutoMachine::new(&cfg(), 1.0, 0);
