@@ -180,11 +180,7 @@ mod tests {
     #[test]
     fn fit_after_characterise_equals_a_fresh_fit_bit_for_bit() {
         use crate::analysis::oscillation::characterise;
-        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
-        let mut noise = || {
-            seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut noise = crate::diagnosis::uniform_noise(0x9e37_79b9_7f4a_7c15u64);
         let bits = |f: CurveFit| {
             (
                 f.si.to_bits(),

@@ -403,20 +403,10 @@ mod tests {
         (best, best_mu)
     }
 
-    /// Uniform noise in [−½, ½) from a fixed-seed LCG (the tests' shared draw).
-    fn uniform_noise(mut seed: u64) -> impl FnMut() -> f64 {
-        move || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        }
-    }
-
     #[test]
     fn coarse_to_fine_tabulated_fit_matches_the_full_grid() {
         let ll_gauss = -0.5 * (2.0 * PI).ln() - 0.5;
-        let mut noise = uniform_noise(12345u64);
+        let mut noise = crate::diagnosis::uniform_noise(12345u64);
         let n = 2000;
         let series: Vec<Vec<f64>> = vec![
             (0..n).map(|k| (k as f64 * 0.05).sin()).collect(),
@@ -445,7 +435,7 @@ mod tests {
     #[test]
     fn scoring_several_points_per_pass_gives_the_per_point_fit_bit_for_bit() {
         let ll_gauss = -0.5 * (2.0 * PI).ln() - 0.5;
-        let mut noise = uniform_noise(987654321u64);
+        let mut noise = crate::diagnosis::uniform_noise(987654321u64);
         let mut mus = Vec::new();
         for j in 0..60 {
             let n = [17, 100, 999, 2000, 4321][j % 5];
@@ -482,7 +472,7 @@ mod tests {
     #[test]
     fn wide_lanes_give_the_portable_lanes_bit_for_bit() {
         // On a CPU with AVX2 camel_lanes_wide runs the AVX2 build; camel_lanes is the portable one.
-        let mut noise = uniform_noise(42u64);
+        let mut noise = crate::diagnosis::uniform_noise(42u64);
         for j in 0..12 {
             let n = [5, 333, 2000][j % 3];
             let d: Vec<f64> = (0..n)

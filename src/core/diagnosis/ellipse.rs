@@ -123,11 +123,7 @@ mod tests {
 
     #[test]
     fn fitting_both_series_in_one_pass_gives_each_separate_fit_bit_for_bit() {
-        let mut seed = 0x2545_f491_4f6c_dd1du64;
-        let mut noise = || {
-            seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut noise = crate::diagnosis::uniform_noise(0x2545_f491_4f6c_dd1du64);
         let mut checked = 0;
         for &(p, n) in &[
             (50.0, 1000),

@@ -67,6 +67,17 @@ use crate::compensator::Method;
 use serde::{Deserialize, Serialize};
 
 pub use bicoherence::{Bicoherence, Gaussianity};
+
+/// Uniform noise in [−½, ½) from a fixed-seed LCG: the diagnosis tests' shared draw.
+#[cfg(test)]
+pub(crate) fn uniform_noise(mut seed: u64) -> impl FnMut() -> f64 {
+    move || {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    }
+}
 pub use ccf::CrossCorrelation;
 pub use coupling::{Coupling, HarmonicCoupling};
 pub use curve_fit::CurveFit;
