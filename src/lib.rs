@@ -10,7 +10,7 @@
 
 pub use stictiond_core::{
     analysis, auto_machine, compensator, controller, diagnosis, loop_core, paper, process, sim,
-    valve,
+    text, valve,
 };
 pub use stictiond_daemon as daemon;
 #[cfg(feature = "gateway")]

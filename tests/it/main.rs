@@ -22,6 +22,7 @@ mod gateway;
 mod hil;
 mod log_pipe;
 mod no_alloc;
+mod output_hostile;
 mod paper;
 mod report;
 mod service;

@@ -71,6 +71,8 @@ pub struct DaemonSection {
 /// Most loops one daemon serves: the benchmarked scale (bench/RESULTS.md §3), and one status
 /// answer of all of them fits the control service's response segment.
 pub const MAX_LOOPS: usize = 10_000;
+/// Longest `loop.name`, characters (the gateway's OPC UA object names have the same limit).
+pub const MAX_LOOP_NAME_CHARS: usize = 64;
 /// Largest `daemon.stale_ticks`.
 pub(crate) const MAX_STALE_TICKS: u32 = 1_000_000;
 /// Longest time without a new OP before a loop is called stale (`stale_ticks × tick_period_ms`), ms.
@@ -358,6 +360,7 @@ impl DaemonConfig {
             check(ids.insert(l.id), &key("id"), || {
                 format!("duplicate loop id {}", l.id)
             })?;
+            loop_name(&l.name, &key("name"))?;
             positive(l.sample_time, &key("sample_time"))?;
             check(
                 l.sample_time <= MAX_SAMPLE_TIME_S,
@@ -389,6 +392,28 @@ impl DaemonConfig {
         }
         Ok(())
     }
+}
+
+/// A loop's name is shown in `stictiond status` and logs: at most [`MAX_LOOP_NAME_CHARS`]
+/// characters, none of them a control character, a line separator or a bidirectional-text
+/// control ([`crate::text::is_unsafe`]), which would reach the operator's terminal raw.
+fn loop_name(name: &str, key: &str) -> Result<(), Invalid> {
+    let unsafe_char = name.chars().find(|&c| crate::text::is_unsafe(c));
+    check(unsafe_char.is_none(), key, || {
+        format!(
+            "must not contain control characters (it is shown in status and logs), got \"{}\" \
+             with U+{:04X}",
+            crate::text::shown(name, MAX_LOOP_NAME_CHARS),
+            unsafe_char.map_or(0, u32::from)
+        )
+    })?;
+    check(name.chars().count() <= MAX_LOOP_NAME_CHARS, key, || {
+        format!(
+            "must be at most {MAX_LOOP_NAME_CHARS} characters, got {}: \"{}\"",
+            name.chars().count(),
+            crate::text::shown(name, MAX_LOOP_NAME_CHARS)
+        )
+    })
 }
 
 /// `v` must be a finite span end within ±[`MAX_SPAN_ABS`].
