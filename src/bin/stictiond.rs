@@ -235,7 +235,7 @@ fn ask(target: &Target, kind: u8, body: &str) -> Result<String, Failure> {
 fn status(target: &Target, json: bool) -> Result<(), Failure> {
     let answer = ask(target, request_kind::STATUS, "")?;
     if json {
-        println!("{answer}");
+        println!("{}", control::json_for_terminal(&answer));
         return Ok(());
     }
     let report: stictiond::daemon::status::StatusReport =

@@ -5,7 +5,7 @@ use super::engine::{ControlMsg, LoopStatus};
 use super::status::{Shared, StatusReport, Summary};
 use super::tick::TickMsg;
 use crate::compensator::Method;
-use crate::config::Trigger;
+use crate::config::{Trigger, MAX_LOOP_NAME_CHARS};
 use crate::ipc::{request_kind, Channel, ControlRequest, CTL_READY};
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -13,6 +13,7 @@ use std::sync::mpsc::SyncSender;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use stictiond_core::auto_machine::{AutoReason, AutoStatus, NoOscillation};
+use stictiond_core::text;
 use tracing::{debug, warn};
 
 /// A control command as sent by `stictiond ctl` (JSON body of a CONTROL request).
@@ -398,6 +399,30 @@ fn serde_name<T: Serialize>(v: &T) -> String {
     }
 }
 
+/// The daemon's JSON answer as `stictiond status --json` prints it: the same JSON value, with
+/// every character that must not reach a terminal raw ([`text::is_unsafe`]: serde_json escapes
+/// C0 controls but writes DEL, C1 controls and bidi overrides as they are) written as a `\uXXXX`
+/// escape. Outside a string such a character is not JSON anyway; a clean answer is unchanged.
+pub fn json_for_terminal(answer: &str) -> String {
+    if !answer.chars().any(text::is_unsafe) {
+        return answer.to_string();
+    }
+    let mut out = String::with_capacity(answer.len() + 16);
+    for c in answer.chars() {
+        if text::is_unsafe(c) {
+            // Every unsafe character is in the Basic Multilingual Plane: one escape.
+            out.push_str(&format!("\\u{:04x}", u32::from(c)));
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// Longest string the status table shows of the real-time lines and the version (characters;
+/// names have the configuration's limit, [`crate::config::MAX_LOOP_NAME_CHARS`]).
+const SHOWN_CHARS: usize = 200;
+
 /// Renders a status report as the human table of `stictiond status`.
 pub fn format_status(r: &StatusReport) -> String {
     use std::fmt::Write as _;
@@ -406,7 +431,7 @@ pub fn format_status(r: &StatusReport) -> String {
     let _ = writeln!(
         s,
         "stictiond {} pid {}  tick {} ms ({})  uptime {:.0} s  ticks {}  overruns {} (missed periods {})  rss {}  log lines dropped {}",
-        r.version,
+        text::shown(&r.version, SHOWN_CHARS),
         r.pid,
         num(r.tick_period_ms, 3),
         serde_name(&r.trigger),
@@ -441,7 +466,7 @@ pub fn format_status(r: &StatusReport) -> String {
         );
     }
     for line in &r.realtime {
-        let _ = writeln!(s, "realtime: {line}");
+        let _ = writeln!(s, "realtime: {}", text::shown(line, SHOWN_CHARS));
     }
     let _ = writeln!(
         s,
@@ -467,8 +492,8 @@ pub fn format_status(r: &StatusReport) -> String {
             s,
             "{:>6} {:<12} {:<22} {:>3} {:>10} {:>8} {:>8} {:>7} {:<11} {:>5} {:>8} {:>6} {:>6} {:>6}",
             l.id,
-            l.name,
-            l.method,
+            text::shown(&l.name, MAX_LOOP_NAME_CHARS),
+            text::shown(&l.method, SHOWN_CHARS),
             if l.enabled { "on" } else { "off" },
             l.last_seq.map(|x| x.to_string()).unwrap_or_else(|| "-".into()),
             num(l.last_op, 3),
@@ -495,7 +520,7 @@ fn format_auto(l: &LoopStatus, a: &AutoStatus) -> String {
     let mut line = format!(
         "auto {:>4} {:<12} {} ({})  apply {}",
         l.id,
-        l.name,
+        text::shown(&l.name, MAX_LOOP_NAME_CHARS),
         a.state.name(),
         a.reason.name(),
         a.apply.name(),
@@ -667,5 +692,78 @@ mod tests {
                 && auto[0].ends_with("why: filling the window: 0 samples so far"),
             "{table}"
         );
+    }
+    /// Strings that reach the table (a loop's name, the real-time lines, the version) are shown
+    /// escaped and cut, whatever the daemon (of this or another version) sent: the config refuses
+    /// such names, and the printer escapes anyway. Before, ESC went to the operator's terminal.
+    #[test]
+    fn status_table_escapes_and_bounds_every_string_it_prints() {
+        let text = "[[loop]]\nid = 7\n[[loop]]\nid = 8\n[loop.auto]\n";
+        let cfg = crate::config::parse(text, "test").unwrap();
+        let mut loops = Vec::new();
+        Engine::new(&cfg).status_into(&mut loops);
+        let hostile = format!(
+            "A\u{1b}[31mRED\u{1b}]0;t\u{7}\nB\u{9b}2J\u{202e}{}",
+            "x".repeat(500)
+        );
+        for l in &mut loops {
+            l.name = hostile.clone();
+            l.method = hostile.clone();
+        }
+        let report = StatusReport {
+            pid: 1,
+            version: hostile.clone(),
+            tick_period_ms: 1000.0,
+            trigger: Trigger::Tick,
+            uptime_s: 1.0,
+            snapshot_age_s: 0.0,
+            tick: Default::default(),
+            latency: Summary::default(),
+            exec: Summary::default(),
+            op_to_cmd: Summary::default(),
+            engine: Default::default(),
+            realtime: vec![hostile.clone()],
+            resident_bytes: None,
+            log_lines_dropped: 0,
+            loops,
+        };
+        let table = format_status(&report);
+        assert!(
+            !table
+                .chars()
+                .any(|c| c != '\n' && stictiond_core::text::is_unsafe(c)),
+            "{:?}",
+            table.chars().take(400).collect::<String>()
+        );
+        // Header, histogram header and 3 rows, realtime, blank + loop header, 2 loops, 1 auto line.
+        assert_eq!(table.lines().count(), 11, "{table}");
+        assert!(table.lines().all(|l| l.chars().count() <= 1000), "{table}");
+        assert!(table.contains("A\\u{1b}[31mRED"), "{table}");
+    }
+    /// `stictiond status --json` prints the daemon's answer: serde_json leaves C1 controls, DEL
+    /// and bidi overrides raw inside strings; they are written as `\uXXXX` escapes, so the text
+    /// is the same JSON value and nothing in it reaches the terminal raw.
+    #[test]
+    fn status_json_for_a_terminal_escapes_what_serde_json_leaves_raw() {
+        let v = serde_json::json!({
+            "name": "A\u{1b}[31m\u{9b}2J\u{7f}\u{202e}é€\u{1F600}",
+            "n": [1.5, null],
+        });
+        let raw = serde_json::to_string(&v).unwrap();
+        assert!(raw.contains('\u{9b}') && raw.contains('\u{202e}'), "{raw}");
+        let shown = json_for_terminal(&raw);
+        assert!(
+            !shown.chars().any(stictiond_core::text::is_unsafe),
+            "{shown:?}"
+        );
+        assert!(
+            shown.contains("\\u009b") && shown.contains("é€\u{1F600}"),
+            "{shown}"
+        );
+        assert_eq!(
+            serde_json::from_str::<serde_json::Value>(&shown).unwrap(),
+            v
+        );
+        assert_eq!(json_for_terminal("{\"a\":1}"), "{\"a\":1}");
     }
 }
