@@ -8,7 +8,9 @@
 //! a human reads is one line, holds no control character and is bounded in length; numbers in it
 //! are compact.
 
+use std::path::Path;
 use std::process::{Command, Output, Stdio};
+use stictiond::config::{parse, DaemonConfig, GatewayConfig, SimConfig};
 
 const STICTIOND: &str = env!("CARGO_BIN_EXE_stictiond");
 
@@ -49,6 +51,141 @@ fn assert_readable(line: &str, what: &str) {
 /// The first 300 characters of `s` (for a failure message).
 fn cut(s: &str) -> String {
     s.chars().take(300).collect()
+}
+
+/// Every leaf of `v` with its dotted path (`loop[0].auto.window`), as the configuration's errors
+/// write keys.
+fn leaves(v: &toml::Value, path: &str, out: &mut Vec<(String, toml::Value)>) {
+    match v {
+        toml::Value::Table(t) => {
+            for (k, x) in t {
+                let p = if path.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{path}.{k}")
+                };
+                leaves(x, &p, out);
+            }
+        }
+        toml::Value::Array(a) if a.iter().any(|x| x.is_table()) => {
+            for (i, x) in a.iter().enumerate() {
+                leaves(x, &format!("{path}[{i}]"), out);
+            }
+        }
+        other => out.push((path.to_string(), other.clone())),
+    }
+}
+
+/// `doc` with the leaf at `path` set to `value`.
+fn with_leaf(doc: &toml::Value, path: &str, value: toml::Value) -> toml::Value {
+    let mut doc = doc.clone();
+    let mut at = &mut doc;
+    for part in path.split('.') {
+        let (name, index) = match part.split_once('[') {
+            Some((n, i)) => (n, Some(i.trim_end_matches(']').parse::<usize>().unwrap())),
+            None => (part, None),
+        };
+        at = at.get_mut(name).unwrap();
+        if let Some(i) = index {
+            at = at.get_mut(i).unwrap();
+        }
+    }
+    *at = value;
+    doc
+}
+
+/// The effective configuration of `text` (every default filled in), as a TOML document.
+fn effective<T: serde::de::DeserializeOwned + serde::Serialize + stictiond::config::Validate>(
+    text: &str,
+) -> toml::Value {
+    let cfg: T = parse(text, "base.toml").unwrap();
+    toml::Value::try_from(&cfg).unwrap()
+}
+
+fn example(name: &str) -> String {
+    std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("config")
+            .join(name),
+    )
+    .unwrap()
+}
+
+/// Parses and validates a configuration's text: `Err` with the error line.
+type Check = fn(&str) -> Result<(), String>;
+
+/// Every configuration the binaries read, with every optional part present: the daemon with a
+/// fixed-compensator loop, a sinusoid loop and an auto loop; the simulator with `[hil]` and its
+/// gateway client; the gateway.
+fn every_config() -> Vec<(&'static str, toml::Value, Check)> {
+    fn check<T: serde::de::DeserializeOwned + stictiond::config::Validate>(
+        text: &str,
+    ) -> Result<(), String> {
+        parse::<T>(text, "c.toml").map(|_| ()).map_err(|e| {
+            assert!(!e.key().is_empty(), "an error that names no key: {e}");
+            e.to_string()
+        })
+    }
+    let daemon = format!(
+        "{}\n[[loop]]\nid = 2\nname = \"S2\"\ncompensator = {{ method = \"sinusoid\", amplitude = 1.0, \
+         multiplier = 8.0, period = 40.0 }}\n[[loop]]\nid = 3\nname = \"A3\"\n[loop.auto]\n\
+         [[loop]]\nid = 4\ncompensator = {{ method = \"sinusoid\", amplitude = 1.0, omega = 0.2 }}\n\
+         enable_at_seq = 5\n",
+        example("stictiond.toml")
+    );
+    let sim = format!(
+        "{}\n[hil]\ntransport = \"opcua\"\n[hil.gateway]\nopcua_objects = [\"LOOP1\"]\n",
+        example("paper.toml")
+    );
+    vec![
+        (
+            "daemon",
+            effective::<DaemonConfig>(&daemon),
+            check::<DaemonConfig>,
+        ),
+        (
+            "simulator",
+            effective::<SimConfig>(&sim),
+            check::<SimConfig>,
+        ),
+        (
+            "gateway",
+            effective::<GatewayConfig>(&example("gateway.toml")),
+            check::<GatewayConfig>,
+        ),
+    ]
+}
+
+/// Every number of every configuration set to ±1e300, 1e-300 and f64::MAX (an integer key gets
+/// them as floats): the error, if any, names a key, is one bounded line and shows the number
+/// compactly. Before, `{}` wrote 1e300 with 301 digits into the reason ("got 1000…000"), and so
+/// did serde's "invalid type: floating point `1000…000.0`, expected u32".
+#[test]
+fn every_number_in_a_config_error_is_compact() {
+    let mut refused = 0;
+    for (what, doc, check) in every_config() {
+        let mut all = Vec::new();
+        leaves(&doc, "", &mut all);
+        let numbers: Vec<String> = all
+            .into_iter()
+            .filter(|(_, v)| v.is_float() || v.is_integer())
+            .map(|(p, _)| p)
+            .collect();
+        assert!(numbers.len() > 10, "{what}: {} numbers", numbers.len());
+        for path in &numbers {
+            for x in [1e300, -1e300, 1e-300, f64::MAX] {
+                let text = toml::to_string(&with_leaf(&doc, path, toml::Value::Float(x))).unwrap();
+                if let Err(e) = check(&text) {
+                    refused += 1;
+                    assert_readable(&e, &format!("{what} {path} = {x:e}"));
+                }
+            }
+        }
+    }
+    assert!(
+        refused > 100,
+        "only {refused} cases refused: the check checks little"
+    );
 }
 
 /// Runs `binary args…` without stdin.

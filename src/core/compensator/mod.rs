@@ -152,8 +152,15 @@ impl Method {
         }
     }
 
-    /// Checks the parameters; `Err((key, reason))` names the offending key (relative to the method).
+    /// Checks the parameters; `Err((key, reason))` names the offending key (relative to the method),
+    /// with the reason as a configuration error shows it ([`crate::config::shown_reason`]: a
+    /// value such as 1e300 compact, not in 301 digits).
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        self.check_params()
+            .map_err(|(k, r)| (k, crate::config::shown_reason(&r)))
+    }
+
+    fn check_params(&self) -> Result<(), (&'static str, String)> {
         let amp = self.amplitude();
         if !(amp.is_finite() && amp >= 0.0) {
             return Err((
@@ -231,6 +238,11 @@ impl Method {
     /// `span_width` (%), since a larger f_k can only drive u to a span limit.
     pub fn validate_for(&self, h: f64, span_width: f64) -> Result<(), (&'static str, String)> {
         self.validate()?;
+        self.check_with_loop(h, span_width)
+            .map_err(|(k, r)| (k, crate::config::shown_reason(&r)))
+    }
+
+    fn check_with_loop(&self, h: f64, span_width: f64) -> Result<(), (&'static str, String)> {
         let amp = self.amplitude();
         if amp > span_width {
             return Err((

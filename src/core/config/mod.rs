@@ -96,7 +96,7 @@ pub fn parse<T: DeserializeOwned + Validate>(text: &str, origin: &str) -> Result
             path: origin.to_string(),
             line: line_of(text, at),
             key: error_key(".", ""),
-            reason: syntax_reason(text, at, &one_line(e.message())),
+            reason: shown_reason(&syntax_reason(text, at, &one_line(e.message()))),
         }
     })?;
     let cfg: T = serde_path_to_error::deserialize(de).map_err(|e| {
@@ -106,18 +106,22 @@ pub fn parse<T: DeserializeOwned + Validate>(text: &str, origin: &str) -> Result
         ConfigError::Parse {
             path: origin.to_string(),
             line: inner.span().map_or(0, |s| line_of(text, s.start)),
-            key: escape_controls(&error_key(&path, &reason)),
-            reason,
+            key: crate::text::shown(&error_key(&path, &reason), MAX_KEY_CHARS),
+            reason: shown_reason(&reason),
         }
     })?;
     cfg.validate()
         .map_err(|(key, reason)| ConfigError::Invalid {
             path: origin.to_string(),
-            key,
-            reason,
+            key: crate::text::shown(&key, MAX_KEY_CHARS),
+            // Also for a check that builds its tuple itself instead of calling `check`.
+            reason: shown_reason(&reason),
         })?;
     Ok(cfg)
 }
+
+/// Longest key of a configuration error, characters (a key the file invented is cut here).
+const MAX_KEY_CHARS: usize = 100;
 
 /// The 1-based line of byte offset `at` in `text`.
 fn line_of(text: &str, at: usize) -> usize {
@@ -192,12 +196,23 @@ fn error_key(path: &str, reason: &str) -> String {
     }
 }
 
-/// Helper for validation: `Err` naming `key` unless `ok`.
+/// Longest reason of a configuration error, characters (the longest the checks write is about
+/// 200; a value quoted in it, such as a 100 000-character namespace, is cut here).
+pub const MAX_REASON_CHARS: usize = 300;
+
+/// A reason as an error line shows it: long numbers in exponent form (`{}` writes 1e300 with
+/// 301 digits: [`crate::text::compact_numbers`]), unsafe characters escaped, at most
+/// [`MAX_REASON_CHARS`] characters.
+pub fn shown_reason(reason: &str) -> String {
+    crate::text::shown(&crate::text::compact_numbers(reason), MAX_REASON_CHARS)
+}
+
+/// Helper for validation: `Err` naming `key` unless `ok` (the reason as [`shown_reason`]).
 pub fn check(ok: bool, key: &str, reason: impl FnOnce() -> String) -> Result<(), Invalid> {
     if ok {
         Ok(())
     } else {
-        Err((key.to_string(), reason()))
+        Err((key.to_string(), shown_reason(&reason())))
     }
 }
 
