@@ -338,6 +338,7 @@ impl Validate for GatewayConfig {
         check(!o.pki_dir.is_empty(), "opcua.pki_dir", || {
             "must not be empty".into()
         })?;
+        printable(&o.pki_dir, "opcua.pki_dir")?;
         check(
             o.max_sessions >= 1 && o.max_sessions <= 1024,
             "opcua.max_sessions",
@@ -632,7 +633,9 @@ fn validate_opcua_users(users: &[OpcUaUser]) -> Result<(), Invalid> {
     for (i, u) in users.iter().enumerate() {
         let key = |k: &str| format!("opcua.user[{i}].{k}");
         check(
-            !u.user.is_empty() && u.user.len() <= 64 && !u.user.chars().any(char::is_control),
+            !u.user.is_empty()
+                && u.user.len() <= 64
+                && !u.user.chars().any(stictiond_core::text::is_unsafe),
             &key("user"),
             || "must be 1-64 printable characters".into(),
         )?;
@@ -656,6 +659,7 @@ fn validate_opcua_users(users: &[OpcUaUser]) -> Result<(), Invalid> {
             check(!f.is_empty(), &key("password_hash_file"), || {
                 "must not be empty".into()
             })?;
+            printable(f, &key("password_hash_file"))?;
         }
     }
     Ok(())

@@ -18,6 +18,14 @@ const STICTIOND: &str = env!("CARGO_BIN_EXE_stictiond");
 /// configuration has is about 200).
 const MAX_LINE_CHARS: usize = 600;
 
+/// Control characters, C1, a bidi override, a line separator, and a long tail.
+fn hostile_string() -> String {
+    format!(
+        "A\u{1b}[31mRED\u{1b}]0;owned\u{7}\nFORGED\r\u{9b}2J\u{202e}\u{2028}{}",
+        "x".repeat(100_000)
+    )
+}
+
 /// The longest run of ASCII digits in `s`.
 fn longest_digit_run(s: &str) -> usize {
     s.split(|c: char| !c.is_ascii_digit())
@@ -186,6 +194,42 @@ fn every_number_in_a_config_error_is_compact() {
         refused > 100,
         "only {refused} cases refused: the check checks little"
     );
+}
+
+/// Every string of every configuration set to one with ESC, BEL, a newline, C1, a bidi override
+/// and 100 000 more characters: it is refused (no string a human reads may hold them), with one
+/// bounded line without a control character. Before, `{:?}` of the value put all 100 000
+/// characters into the line, and paths, endpoints, OPC UA object names and paper-case labels
+/// were accepted (to reach logs, reports and `check-config` raw).
+#[test]
+fn every_string_in_a_config_error_is_escaped_and_bounded() {
+    let hostile = hostile_string();
+    let mut refused = 0;
+    let mut accepted = Vec::new();
+    for (what, doc, check) in every_config() {
+        let mut all = Vec::new();
+        leaves(&doc, "", &mut all);
+        for (path, v) in all {
+            let value = match v {
+                toml::Value::String(_) => toml::Value::String(hostile.clone()),
+                toml::Value::Array(a) if a.iter().all(toml::Value::is_str) => {
+                    toml::Value::Array(vec![toml::Value::String(hostile.clone())])
+                }
+                _ => continue,
+            };
+            let text = toml::to_string(&with_leaf(&doc, &path, value)).unwrap();
+            match check(&text) {
+                Err(e) => {
+                    refused += 1;
+                    assert_readable(&e, &format!("{what} {path}"));
+                }
+                // A string taken as it is must not be one that reaches a human raw.
+                Ok(()) => accepted.push(format!("{what} {path}")),
+            }
+        }
+    }
+    assert!(accepted.is_empty(), "accepted: {accepted:?}");
+    assert!(refused > 10, "only {refused} cases");
 }
 
 /// Runs `binary args…` without stdin.

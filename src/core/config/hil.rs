@@ -144,6 +144,26 @@ pub(crate) fn validate_hil_gateway(
     g: &HilGatewayConfig,
     loops: u32,
 ) -> Result<(), Invalid> {
+    // Whatever the transport, no string here may reach a log or `check-config` raw.
+    for (s, key) in [
+        (g.modbus_server.as_str(), "hil.gateway.modbus_server"),
+        (&g.opcua_endpoint, "hil.gateway.opcua_endpoint"),
+        (
+            &g.opcua_security_policy,
+            "hil.gateway.opcua_security_policy",
+        ),
+        (&g.opcua_security_mode, "hil.gateway.opcua_security_mode"),
+        (&g.opcua_pki_dir, "hil.gateway.opcua_pki_dir"),
+        (
+            g.opcua_user.as_deref().unwrap_or(""),
+            "hil.gateway.opcua_user",
+        ),
+    ] {
+        super::printable(s, key)?;
+    }
+    for (i, o) in g.opcua_objects.iter().enumerate() {
+        super::printable(o, &format!("hil.gateway.opcua_objects[{i}]"))?;
+    }
     match transport {
         HilTransport::Iceoryx2 => {}
         HilTransport::Modbus => {

@@ -216,6 +216,17 @@ pub fn check(ok: bool, key: &str, reason: impl FnOnce() -> String) -> Result<(),
     }
 }
 
+/// A string that is shown in logs and output (a path, an endpoint, a label) must hold no
+/// control character, line separator or bidirectional-text control ([`crate::text::is_unsafe`]).
+pub fn printable(s: &str, key: &str) -> Result<(), Invalid> {
+    check(!s.chars().any(crate::text::is_unsafe), key, || {
+        format!(
+            "must not contain control characters (it is shown in logs and output), got \"{}\"",
+            crate::text::shown(s, 64)
+        )
+    })
+}
+
 /// `v` must be finite.
 pub(crate) fn finite(v: f64, key: &str) -> Result<(), Invalid> {
     check(v.is_finite(), key, || {

@@ -586,6 +586,7 @@ impl SimConfig {
                 "needs at least one case".into()
             })?;
             for (i, case) in paper.cases.iter().enumerate() {
+                super::printable(&case.label, &format!("paper.case[{i}].label"))?;
                 validate_method(&case.compensator, &format!("paper.case[{i}].compensator"))?;
             }
         }
