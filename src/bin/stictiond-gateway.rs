@@ -130,18 +130,21 @@ fn check_config(file: &std::path::Path) -> Result<(), Failure> {
     let cfg: GatewayConfig = stictiond::config::load(file)?;
     stictiond::gateway::opcua::user_hashes(&cfg.opcua).map_err(|(key, reason)| {
         Failure::from(stictiond::config::ConfigError::Invalid {
-            path: file.display().to_string(),
+            path: stictiond::config::shown_path(file),
             key,
             reason,
         })
     })?;
     for w in stictiond::gateway::secret_warnings(&cfg, file) {
-        eprintln!("stictiond-gateway: warning: {w}");
+        eprintln!(
+            "stictiond-gateway: warning: {}",
+            stictiond::text::shown(&w, stictiond::cli::MAX_FAILURE_CHARS)
+        );
     }
     let text = stictiond::gateway::printable_config(&cfg).map_err(fail)?;
     println!(
         "# {}: valid; effective configuration with defaults filled in (secrets not shown)",
-        file.display()
+        stictiond::config::shown_path(file)
     );
     print!("{text}");
     Ok(())

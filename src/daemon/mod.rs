@@ -407,7 +407,7 @@ impl MainLoop<'_> {
                         "ipc settings changed in the new config; they take effect only on restart"
                     );
                 }
-                info!(config = %path.display(), "SIGHUP: new configuration valid; applying at the next tick");
+                info!(config = %config::shown_path(path), "SIGHUP: new configuration valid; applying at the next tick");
                 if self
                     .inbox
                     .send(tick::TickMsg::Reload(Box::new(new_cfg)))
@@ -460,7 +460,7 @@ pub fn run(path: &Path) -> Result<(), DaemonError> {
     let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel(1);
     let stall = Arc::new(AtomicBool::new(false));
     info!(
-        config = %path.display(),
+        config = %config::shown_path(path),
         loops = cfg.loops.len(),
         tick_period_ms = cfg.daemon.tick_period_ms,
         trigger = ?cfg.daemon.trigger,

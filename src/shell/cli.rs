@@ -64,7 +64,7 @@ where
     let text = toml::to_string_pretty(&cfg).map_err(fail)?;
     println!(
         "# {}: valid; effective configuration with defaults filled in",
-        file.display()
+        crate::config::shown_path(file)
     );
     print!("{text}");
     Ok(())
@@ -92,6 +92,10 @@ pub fn main_of(
     code
 }
 
+/// Longest failure message printed, characters (the longest the commands write is a few hundred;
+/// anything quoted at length is cut where it is quoted, this is the last resort).
+pub const MAX_FAILURE_CHARS: usize = 2000;
+
 /// Why a command of one of the binaries failed: the message printed after the binary's name, and
 /// the process exit code (1 in general, [`crate::config::EXIT_CONFIG`] for a bad configuration).
 #[derive(Debug)]
@@ -111,11 +115,13 @@ impl Failure {
         }
     }
 
-    /// Prints `NAME: message` to stderr and returns the exit code. Never panics: once logging is
-    /// set up (a daemon, the gateway), the line goes through its queue like any log line, else
-    /// straight to stderr with errors ignored.
+    /// Prints `NAME: message` to stderr and returns the exit code: one line, whatever the message
+    /// quotes (a path or an argument with a newline or ESC is shown escaped, and cut at
+    /// [`MAX_FAILURE_CHARS`]). Never panics: once logging is set up (a daemon, the gateway), the
+    /// line goes through its queue like any log line, else straight to stderr with errors ignored.
     pub(crate) fn report(&self, name: &str) -> std::process::ExitCode {
-        crate::logging::enqueue(format!("{name}: {}\n", self.message).as_bytes());
+        let message = stictiond_core::text::shown(&self.message, MAX_FAILURE_CHARS);
+        crate::logging::enqueue(format!("{name}: {message}\n").as_bytes());
         std::process::ExitCode::from(self.code)
     }
 }

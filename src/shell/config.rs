@@ -10,6 +10,15 @@ use std::path::Path;
 /// far below it; anything larger is not a configuration).
 pub const MAX_CONFIG_BYTES: u64 = 16 * 1024 * 1024;
 
+/// Longest path an error message shows, characters (then `…`).
+pub const MAX_PATH_CHARS: usize = 300;
+
+/// `path` as a message shows it: unsafe characters escaped (a file name may hold a newline or
+/// ESC: it must not forge a line or reach the terminal raw), at most [`MAX_PATH_CHARS`].
+pub fn shown_path(path: &Path) -> String {
+    stictiond_core::text::shown(&path.display().to_string(), MAX_PATH_CHARS)
+}
+
 /// Reads, parses and validates the file at `path`.
 ///
 /// Only a regular file of at most [`MAX_CONFIG_BYTES`] is read. It is opened without blocking
@@ -17,7 +26,7 @@ pub const MAX_CONFIG_BYTES: u64 = 16 * 1024 * 1024;
 /// device or a directory given as config is refused at once instead of hanging the caller (the
 /// daemon's main thread on SIGHUP, `check-config`).
 pub fn load<T: DeserializeOwned + Validate>(path: &Path) -> Result<T, ConfigError> {
-    let origin = path.display().to_string();
+    let origin = shown_path(path);
     let text = read_regular_file(path).map_err(|reason| ConfigError::Io {
         path: origin.clone(),
         reason,

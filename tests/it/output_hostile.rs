@@ -13,6 +13,8 @@ use std::process::{Command, Output, Stdio};
 use stictiond::config::{parse, DaemonConfig, GatewayConfig, SimConfig};
 
 const STICTIOND: &str = env!("CARGO_BIN_EXE_stictiond");
+const PLANTSIM: &str = env!("CARGO_BIN_EXE_plantsim");
+const GATEWAY: &str = env!("CARGO_BIN_EXE_stictiond-gateway");
 
 /// Longest error line accepted from any of these cases, characters (the longest reason the
 /// configuration has is about 200).
@@ -279,5 +281,39 @@ fn a_loop_name_that_would_reach_a_terminal_raw_is_refused() {
         assert_eq!(err.lines().count(), 1, "{name:?}: {err}");
         assert!(err.contains(": loop[0].name: "), "{name:?}: {err}");
         assert_readable(&err, &format!("{name:?}"));
+    }
+}
+
+/// A configuration file whose path holds a newline and ESC (missing, unreadable as TOML, or
+/// invalid): the error line shows the path escaped. Before, the path went to stderr raw: a name
+/// like `x\n2026-… ERROR forged` printed a second, forged line.
+#[test]
+fn a_config_path_with_control_characters_is_shown_escaped() {
+    let dir = tempfile::tempdir().unwrap();
+    let sub = dir
+        .path()
+        .join("etc\n2026-12-22T00:00:00Z ERROR forged \u{1b}[31m");
+    std::fs::create_dir(&sub).unwrap();
+    let cases: [(&str, Option<&str>); 3] = [
+        ("missing.toml", None),
+        ("syntax.toml", Some("[[loop]\n")),
+        (
+            "invalid.toml",
+            Some("[[loop]]\nid = 1\nsample_time = -1.0\n"),
+        ),
+    ];
+    for (file, text) in cases {
+        let path = sub.join(file);
+        if let Some(t) = text {
+            std::fs::write(&path, t).unwrap();
+        }
+        for binary in [STICTIOND, PLANTSIM, GATEWAY] {
+            let out = run(binary, &["check-config".as_ref(), path.as_os_str()]);
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_ne!(out.status.code(), Some(0), "{binary} {file}: {err}");
+            assert_eq!(err.lines().count(), 1, "{binary} {file}: {err:?}");
+            assert!(err.contains("etc\\n2026"), "{binary} {file}: {err:?}");
+            assert_readable(&err, &format!("{binary} {file}"));
+        }
     }
 }
