@@ -165,7 +165,7 @@ fn dispatch(cli: Cli) -> Result<(), Failure> {
             } else {
                 Err(fail(format!(
                     "loop {loop_id}: {}",
-                    reply.error.unwrap_or_default()
+                    config::shown_reason(&reply.error.unwrap_or_default())
                 )))
             }
         }
@@ -184,7 +184,7 @@ fn parse_inline_method(text: &str) -> Result<stictiond::compensator::Method, Fai
     let doc = format!("compensator = {{ {text} }}");
     let w: Wrapper = toml::from_str(&doc).map_err(|e| Failure {
         code: 2,
-        message: format!("--compensator: {}", e.message()),
+        message: format!("--compensator: {}", config::shown_reason(e.message())),
     })?;
     w.compensator.validate().map_err(|(k, r)| Failure {
         code: 2,

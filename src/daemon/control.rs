@@ -91,7 +91,10 @@ fn handle_control(body: &str, inbox: &SyncSender<TickMsg>) -> ControlReply {
         Err(e) => {
             return ControlReply {
                 ok: false,
-                error: Some(format!("bad control request: {e}")),
+                error: Some(format!(
+                    "bad control request: {}",
+                    crate::config::shown_reason(&e.to_string())
+                )),
             }
         }
     };

@@ -317,3 +317,40 @@ fn a_config_path_with_control_characters_is_shown_escaped() {
         }
     }
 }
+
+/// `stictiond ctl --compensator` given ESC, a newline, 100 000 characters or 1e300: the usage
+/// error (exit 2, before any daemon is asked) is one bounded line without a control character.
+/// Before, toml's "unknown variant `…`" carried the argument into the line raw and whole.
+#[test]
+fn a_ctl_argument_is_echoed_escaped_and_bounded() {
+    let hostile = hostile_string();
+    let args = [
+        format!("method = {}", toml::Value::from(hostile.as_str())),
+        format!(
+            "method = \"knocker\", {} = 1",
+            toml::Value::from(hostile.as_str())
+        ),
+        "method = \"knocker\", amplitude = -1e300, pulse_width = 2, pulse_interval = 5".into(),
+        "method = \"sinusoid\", amplitude = 1, omega = -1e-300".into(),
+        "method = \"sinusoid\", amplitude = 1, multiplier = 1e300, period = -1e-300".into(),
+        format!("method = \"knocker\"\n{}", "\u{1b}[2J".repeat(1000)),
+    ];
+    for a in &args {
+        let out = run(
+            STICTIOND,
+            &[
+                "ctl".as_ref(),
+                "--timeout".as_ref(),
+                "0.2".as_ref(),
+                "--loop".as_ref(),
+                "1".as_ref(),
+                "--compensator".as_ref(),
+                a.as_ref(),
+            ],
+        );
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{}: {err:?}", cut(a));
+        assert_eq!(err.lines().count(), 1, "{}: {err:?}", cut(a));
+        assert_readable(&err, &cut(a));
+    }
+}
