@@ -247,7 +247,8 @@ enum Command {
     },
     /// Validate a simulator configuration and print it with every default filled in.
     ///
-    /// The output is itself a valid configuration (the same loop, every key written out).
+    /// The output is itself a valid configuration (the same loop, every key written out), except
+    /// that an OPC UA password (hil.gateway.opcua_password) is shown as "(not shown)".
     ///
     /// Example: plantsim check-config config/plantsim.toml
     CheckConfig {
@@ -334,7 +335,18 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
-        Command::CheckConfig { file } => stictiond::cli::check_config_command::<SimConfig>(&file),
+        Command::CheckConfig { file } => {
+            // The OPC UA password of the HIL client never goes to stdout (terminals, CI logs).
+            stictiond::cli::check_config_command_hiding::<SimConfig>(&file, |c| {
+                match c.hil.gateway.opcua_password.as_mut() {
+                    Some(p) => {
+                        *p = "(not shown)".into();
+                        true
+                    }
+                    None => false,
+                }
+            })
+        }
         Command::Demo {
             config,
             tick_ms,

@@ -354,3 +354,29 @@ fn a_ctl_argument_is_echoed_escaped_and_bounded() {
         assert_readable(&err, &cut(a));
     }
 }
+
+/// `plantsim check-config` of a configuration with an OPC UA password prints everything but the
+/// password (as `stictiond-gateway check-config` hides its hashes). Before, the password was
+/// printed in clear text on stdout, into terminals and CI logs.
+#[test]
+fn plantsim_check_config_does_not_print_the_opcua_password() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("pw.toml");
+    let text = format!(
+        "{}\n[hil]\ntransport = \"opcua\"\n[hil.gateway]\nopcua_user = \"op\"\n\
+         opcua_password = \"s3cret-pw-4711\"\n",
+        example("paper.toml")
+    );
+    std::fs::write(&path, text).unwrap();
+    let out = run(PLANTSIM, &["check-config".as_ref(), path.as_os_str()]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("opcua_user = \"op\""), "{stdout}");
+    assert!(!stdout.contains("s3cret-pw-4711"), "{stdout}");
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("s3cret-pw-4711"));
+}
