@@ -250,8 +250,9 @@ enum Command {
     },
     /// Validate a simulator configuration and print it with every default filled in.
     ///
-    /// The output is itself a valid configuration (the same loop, every key written out), except
-    /// that an OPC UA password (hil.gateway.opcua_password) is shown as "(not shown)".
+    /// The output is itself a valid configuration (the same loop, every key written out). It holds
+    /// no secret: the HIL client's OPC UA password lives in the file named by
+    /// hil.gateway.opcua_password_file.
     ///
     /// Example: plantsim check-config config/plantsim.toml
     CheckConfig {
@@ -339,16 +340,9 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
         Command::CheckConfig { file } => {
-            // The OPC UA password of the HIL client never goes to stdout (terminals, CI logs).
-            stictiond::cli::check_config_command_hiding::<SimConfig>(&file, |c| {
-                match c.hil.gateway.opcua_password.as_mut() {
-                    Some(p) => {
-                        *p = "(not shown)".into();
-                        true
-                    }
-                    None => false,
-                }
-            })
+            // No secret can be in it: a clear-text opcua_password is refused at load (the
+            // password lives in hil.gateway.opcua_password_file).
+            stictiond::cli::check_config_command::<SimConfig>(&file)
         }
         Command::Demo {
             config,

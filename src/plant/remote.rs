@@ -256,8 +256,10 @@ async fn connect_opcua(cfg: &SimConfig) -> Result<OpcUaClient, HilError> {
         .session_retry_limit(-1)
         .client()
         .map_err(|e| gw_err(format!("OPC UA client: {}", e.join("; "))))?;
-    let identity = match (&g.opcua_user, &g.opcua_password) {
-        (Some(u), Some(p)) => IdentityToken::UserName(u.clone(), Password::new(p.clone())),
+    let identity = match (&g.opcua_user, &g.opcua_password_file) {
+        (Some(u), Some(f)) => {
+            IdentityToken::UserName(u.clone(), Password::new(read_password_file(f)?))
+        }
         _ => IdentityToken::Anonymous,
     };
     let policy = crate::gateway::opcua::policy_of(&g.opcua_security_policy);
@@ -490,6 +492,33 @@ impl<C: GatewayClient> Transport for Gateway<C> {
             );
         }
     }
+}
+
+/// The OPC UA password from `hil.gateway.opcua_password_file` (relative: in
+/// `$CREDENTIALS_DIRECTORY`, else the working directory): its first line. Warns when group or
+/// others can read it; an error names the key and the path, never the content.
+fn read_password_file(file: &str) -> Result<String, HilError> {
+    let p = std::path::Path::new(file);
+    let path = match std::env::var_os("CREDENTIALS_DIRECTORY") {
+        Some(dir) if p.is_relative() => std::path::Path::new(&dir).join(p),
+        _ => p.to_path_buf(),
+    };
+    let shown = stictiond_shell::config::shown_path(&path);
+    if let Some((true, mode)) = crate::gateway::access::readable_by_others(&path) {
+        warn!(
+            "hil.gateway.opcua_password_file: {shown} is readable by group or others (mode \
+             {mode:03o}): chmod 600 it"
+        );
+    }
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| gw_err(format!("hil.gateway.opcua_password_file {shown}: {e}")))?;
+    let password = text.lines().next().unwrap_or("").to_string();
+    if password.is_empty() {
+        return Err(gw_err(format!(
+            "hil.gateway.opcua_password_file {shown}: the file is empty"
+        )));
+    }
+    Ok(password)
 }
 
 #[cfg(test)]

@@ -1232,6 +1232,10 @@ fn the_whole_chain_over_opcua_in_lock_step() {
          [[loop]]\nid = 3\nname = \"SLOW\"\n[[loop]]\nid = 4\nname = \"FAST\"\n",
     );
     let gw = start_gateway(&rig, &gcfg);
+    // The plant's password in a file of its own (mode 600), named in its config.
+    let pw = rig.path("plant-opcua.pw");
+    std::fs::write(&pw, "pw-plant-1\n").unwrap();
+    std::fs::set_permissions(&pw, std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
     let pcfg = plant_over_gateway(
         &rig,
         "p.toml",
@@ -1239,10 +1243,11 @@ fn the_whole_chain_over_opcua_in_lock_step() {
             "mode = \"lockstep\"\nloops = 4\nlockstep_timeout_ms = 5000\ntransport = \"opcua\"\n\
              [gateway]\nopcua_endpoint = \"opc.tcp://127.0.0.1:{}/\"\n\
              opcua_objects = [\"NONE\", \"KNOCK\", \"SLOW\", \"FAST\"]\n\
-             opcua_user = \"plant\"\nopcua_password = \"pw-plant-1\"\n\
+             opcua_user = \"plant\"\nopcua_password_file = \"{}\"\n\
              opcua_security_policy = \"Aes256_Sha256_RsaPss\"\nopcua_security_mode = \"SignAndEncrypt\"\n\
              opcua_pki_dir = \"{}\"\n",
             gcfg.opcua,
+            pw.display(),
             rig.path("pki-plant").display()
         ),
     );

@@ -355,17 +355,42 @@ fn a_ctl_argument_is_echoed_escaped_and_bounded() {
     }
 }
 
-/// `plantsim check-config` of a configuration with an OPC UA password prints everything but the
-/// password (as `stictiond-gateway check-config` hides its hashes). Before, the password was
-/// printed in clear text on stdout, into terminals and CI logs.
+/// A simulator configuration with a clear-text OPC UA password is refused (exit 78, the key named,
+/// the password not echoed), by `check-config` and by `run`: the password belongs in the file that
+/// `hil.gateway.opcua_password_file` names. Before, `check-config` printed it on stdout, and the
+/// config file held it in clear text.
 #[test]
-fn plantsim_check_config_does_not_print_the_opcua_password() {
+fn a_clear_text_opcua_password_in_the_simulator_config_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("pw.toml");
     let text = format!(
         "{}\n[hil]\ntransport = \"opcua\"\n[hil.gateway]\nopcua_user = \"op\"\n\
          opcua_password = \"s3cret-pw-4711\"\n",
         example("paper.toml")
+    );
+    std::fs::write(&path, text).unwrap();
+    for args in [
+        vec!["check-config".as_ref(), path.as_os_str()],
+        vec!["run".as_ref(), "--config".as_ref(), path.as_os_str()],
+    ] {
+        let out = run(PLANTSIM, &args);
+        let (stdout, stderr) = (
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr),
+        );
+        assert_eq!(out.status.code(), Some(78), "{args:?}: {stderr}");
+        assert!(stderr.contains("hil.gateway.opcua_password"), "{stderr}");
+        assert!(stderr.contains("opcua_password_file"), "{stderr}");
+        assert!(!stdout.contains("s3cret-pw-4711") && !stderr.contains("s3cret-pw-4711"));
+    }
+    // With the password in a file, check-config is valid and prints the file's name only.
+    let pw = dir.path().join("op.pw");
+    std::fs::write(&pw, "s3cret-pw-4711\n").unwrap();
+    let text = format!(
+        "{}\n[hil]\ntransport = \"opcua\"\n[hil.gateway]\nopcua_user = \"op\"\n\
+         opcua_password_file = \"{}\"\n",
+        example("paper.toml"),
+        pw.display()
     );
     std::fs::write(&path, text).unwrap();
     let out = run(PLANTSIM, &["check-config".as_ref(), path.as_os_str()]);
@@ -376,7 +401,6 @@ fn plantsim_check_config_does_not_print_the_opcua_password() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(stdout.contains("opcua_user = \"op\""), "{stdout}");
+    assert!(stdout.contains("opcua_password_file"), "{stdout}");
     assert!(!stdout.contains("s3cret-pw-4711"), "{stdout}");
-    assert!(!String::from_utf8_lossy(&out.stderr).contains("s3cret-pw-4711"));
 }

@@ -81,8 +81,12 @@ pub struct HilGatewayConfig {
     /// OPC UA user name (anonymous when absent).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub opcua_user: Option<String>,
-    /// OPC UA password.
+    /// A file holding the OPC UA password (its first line; relative: in
+    /// `$CREDENTIALS_DIRECTORY`, systemd's `LoadCredential=`, else the working directory).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub opcua_password_file: Option<String>,
+    /// Refused: a clear-text password in the config file. Only here to name the key in the error.
+    #[serde(default, skip_serializing)]
     pub opcua_password: Option<String>,
     /// Security policy of the endpoint to use (`Basic256Sha256`, `Aes128_Sha256_RsaOaep`,
     /// `Aes256_Sha256_RsaPss`, or `None`).
@@ -129,6 +133,7 @@ impl Default for HilGatewayConfig {
             opcua_endpoint: default_opcua_endpoint(),
             opcua_objects: Vec::new(),
             opcua_user: None,
+            opcua_password_file: None,
             opcua_password: None,
             opcua_security_policy: default_client_policy(),
             opcua_security_mode: default_client_mode(),
@@ -158,9 +163,23 @@ pub(crate) fn validate_hil_gateway(
             g.opcua_user.as_deref().unwrap_or(""),
             "hil.gateway.opcua_user",
         ),
+        (
+            g.opcua_password_file.as_deref().unwrap_or(""),
+            "hil.gateway.opcua_password_file",
+        ),
     ] {
         super::printable(s, key)?;
     }
+    // Whatever the transport: no clear-text secret in a config file.
+    check(
+        g.opcua_password.is_none(),
+        "hil.gateway.opcua_password",
+        || {
+            "a clear-text password is not accepted in a config file: put it in a file (chmod 600) \
+             and name that in hil.gateway.opcua_password_file"
+                .into()
+        },
+    )?;
     for (i, o) in g.opcua_objects.iter().enumerate() {
         super::printable(o, &format!("hil.gateway.opcua_objects[{i}]"))?;
     }
@@ -205,9 +224,9 @@ pub(crate) fn validate_hil_gateway(
                 },
             )?;
             check(
-                g.opcua_user.is_some() == g.opcua_password.is_some(),
-                "hil.gateway.opcua_password",
-                || "opcua_user and opcua_password go together".into(),
+                g.opcua_user.is_some() == g.opcua_password_file.is_some(),
+                "hil.gateway.opcua_password_file",
+                || "opcua_user and opcua_password_file go together".into(),
             )?;
             let policy = g.opcua_security_policy.as_str();
             check(
