@@ -60,28 +60,10 @@ pub fn check_config_command<T>(file: &Path) -> Result<(), Failure>
 where
     T: serde::de::DeserializeOwned + serde::Serialize + crate::config::Validate,
 {
-    check_config_command_hiding::<T>(file, |_| false)
-}
-
-/// [`check_config_command`] for a configuration that may hold a secret: `hide` replaces it in the
-/// configuration before it is printed and says whether there was one (the header then says
-/// "secrets not shown").
-pub fn check_config_command_hiding<T>(
-    file: &Path,
-    hide: impl FnOnce(&mut T) -> bool,
-) -> Result<(), Failure>
-where
-    T: serde::de::DeserializeOwned + serde::Serialize + crate::config::Validate,
-{
-    let mut cfg: T = crate::config::load(file)?;
-    let hidden = if hide(&mut cfg) {
-        " (secrets not shown)"
-    } else {
-        ""
-    };
+    let cfg: T = crate::config::load(file)?;
     let text = toml::to_string_pretty(&cfg).map_err(fail)?;
     println!(
-        "# {}: valid; effective configuration with defaults filled in{hidden}",
+        "# {}: valid; effective configuration with defaults filled in",
         crate::config::shown_path(file)
     );
     print!("{text}");
