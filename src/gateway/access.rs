@@ -109,23 +109,14 @@ pub fn verify_password(password: &str, hash: &str) -> bool {
 pub const DUMMY_HASH: &str =
     "$argon2id$v=19$m=19456,t=2,p=1$c3RpY3Rpb25kLWR1bW15$Gd3HUyXOqJ2hv4hMqvuVhYwiBEvmYUM7IQXrLTQhOT0";
 
-/// `s` as it may appear in a log line: control characters (newline, ESC, …), quotes and
-/// backslashes escaped, at most 128 characters (then `…`). Untrusted strings (user names,
-/// certificate subjects, node ids) go through this before they are logged.
+/// `s` as it may appear in a log line: quotes and backslashes escaped (the value goes inside a
+/// quoted log field), then [`stictiond_core::text::shown`]: control characters (newline, ESC, …),
+/// line separators and bidirectional-text controls escaped, at most 128 characters (then `…`).
+/// Untrusted strings (user names, certificate subjects, node ids) go through this before they are
+/// logged.
 pub fn escape(s: &str) -> String {
-    let mut out = String::with_capacity(s.len().min(140));
-    for (n, c) in s.chars().enumerate() {
-        if n == 128 {
-            out.push('…');
-            break;
-        }
-        if c.is_control() || c == '"' || c == '\\' || c == '\u{2028}' || c == '\u{2029}' {
-            out.extend(c.escape_default());
-        } else {
-            out.push(c);
-        }
-    }
-    out
+    let quoted = s.replace('\\', "\\\\").replace('"', "\\\"");
+    stictiond_core::text::shown(&quoted, 128)
 }
 
 /// Failed logins per key (a client address or user name): after `max_failures` within the lock-out
@@ -278,6 +269,9 @@ mod tests {
         assert!(e.contains("\\n") && e.contains("\\u{1b}"), "{e}");
         assert_eq!(escape(&"x".repeat(500)).chars().count(), 129);
         assert_eq!(escape("operator"), "operator");
+        assert_eq!(escape("a\\b \"c\""), "a\\\\b \\\"c\\\"");
+        // Bidirectional-text controls too: U+202E would show the rest of the line reversed.
+        assert_eq!(escape("op\u{202e}x"), "op\\u{202e}x");
     }
 
     #[test]
