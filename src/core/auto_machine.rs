@@ -904,7 +904,7 @@ impl AutoMachine {
         // Grown is the mirror image of reduced (before ≤ (1 − min_reduction)·after), so that the
         // cycle-to-cycle spread of a noisy loop does not count as growth.
         let grew = before.pv_amp <= (1.0 - self.cfg.min_reduction) * after.pv_amp;
-        self.carried = grew.then(|| (before, self.judged_against.unwrap_or(self.trials)));
+        self.carried = grew.then_some((before, self.judged_against.unwrap_or(self.trials)));
         let travel_ok = after.travel <= self.cfg.max_travel_ratio * before.travel;
         // The cycle may fall while the compensator adds fast variability (its own PV ripple)
         // that the low-pass does not see: the raw amplitude must not rise.
@@ -1585,8 +1585,8 @@ mod tests {
             (AutoState::Observing, AutoReason::TooLittleReduction, 2)
         );
         assert!(st.reduction().unwrap() < 0.0, "judged 8 -> 11: {st:?}");
-        // 8 ≤ 0.8 × 11: grown against the yardstick, so it carries on to trial 3, which gets the cycle
-        // below it (16 -> 6 ≤ 0.8 × 8) and is kept.
+        // 8 ≤ 0.8 × 11: grown against the yardstick, so it carries on to trial 3, which gets
+        // the cycle below it (16 -> 6 ≤ 0.8 × 8) and is kept.
         let s = switch_on(&mut m, 16.0, 0.2);
         assert!(matches!(s.action, Action::SwitchOn(_)));
         let st = m.status();

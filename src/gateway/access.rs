@@ -209,6 +209,16 @@ impl<K: Hash + Eq + Clone> LoginGuard<K> {
     }
 }
 
+/// Where a secret file named in a config is: as written if absolute, else in
+/// `$CREDENTIALS_DIRECTORY` (systemd's `LoadCredential=`), or the working directory without one.
+pub fn credential_path(file: &str) -> std::path::PathBuf {
+    let p = std::path::Path::new(file);
+    match std::env::var_os("CREDENTIALS_DIRECTORY") {
+        Some(dir) if p.is_relative() => std::path::Path::new(&dir).join(p),
+        _ => p.to_path_buf(),
+    }
+}
+
 /// Whether a secret file may be read by users other than its owner (group or others), and its
 /// mode; `None` if it cannot be examined.
 pub fn readable_by_others(path: &std::path::Path) -> Option<(bool, u32)> {

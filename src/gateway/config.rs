@@ -148,12 +148,9 @@ impl OpcUaUser {
     /// Where `password_hash_file` is: as written if absolute, else in `$CREDENTIALS_DIRECTORY`
     /// (or the working directory without one).
     pub fn hash_file_path(&self) -> Option<std::path::PathBuf> {
-        let f = self.password_hash_file.as_deref()?;
-        let p = std::path::Path::new(f);
-        Some(match std::env::var_os("CREDENTIALS_DIRECTORY") {
-            Some(dir) if p.is_relative() => std::path::Path::new(&dir).join(p),
-            _ => p.to_path_buf(),
-        })
+        Some(super::access::credential_path(
+            self.password_hash_file.as_deref()?,
+        ))
     }
 }
 

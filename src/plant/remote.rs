@@ -498,11 +498,7 @@ impl<C: GatewayClient> Transport for Gateway<C> {
 /// `$CREDENTIALS_DIRECTORY`, else the working directory): its first line. Warns when group or
 /// others can read it; an error names the key and the path, never the content.
 fn read_password_file(file: &str) -> Result<String, HilError> {
-    let p = std::path::Path::new(file);
-    let path = match std::env::var_os("CREDENTIALS_DIRECTORY") {
-        Some(dir) if p.is_relative() => std::path::Path::new(&dir).join(p),
-        _ => p.to_path_buf(),
-    };
+    let path = crate::gateway::access::credential_path(file);
     let shown = stictiond_shell::config::shown_path(&path);
     if let Some((true, mode)) = crate::gateway::access::readable_by_others(&path) {
         warn!(

@@ -379,7 +379,11 @@ fn a_clear_text_opcua_password_in_the_simulator_config_is_refused() {
             String::from_utf8_lossy(&out.stderr),
         );
         assert_eq!(out.status.code(), Some(78), "{args:?}: {stderr}");
-        assert!(stderr.contains("hil.gateway.opcua_password"), "{stderr}");
+        // The clear-text key itself is named (not only the pairing of user and password file).
+        assert!(
+            stderr.contains("hil.gateway.opcua_password: a clear-text password"),
+            "{stderr}"
+        );
         assert!(stderr.contains("opcua_password_file"), "{stderr}");
         assert!(!stdout.contains("s3cret-pw-4711") && !stderr.contains("s3cret-pw-4711"));
     }
