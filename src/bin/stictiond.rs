@@ -201,14 +201,19 @@ fn channel(target: &Target) -> Result<Channel, Failure> {
         prefix = cfg.ipc.prefix;
         root = cfg.ipc.root_path;
     }
-    if let Some(r) = &target.root_path {
-        root = Some(r.clone());
-    }
+    // The flags are checked as the config's `[ipc]` keys are (a usage error naming the flag).
+    let usage = |(key, reason): config::Invalid| Failure::new(2, format!("{key}: {reason}"));
     if let Some(n) = &target.namespace {
+        config::validate_namespace(n, "--namespace").map_err(usage)?;
         ns = n.clone();
     }
     if let Some(p) = &target.prefix {
+        config::validate_prefix(p, "--prefix").map_err(usage)?;
         prefix = Some(p.clone());
+    }
+    if let Some(r) = &target.root_path {
+        config::validate_root_path(r, prefix.as_deref(), "--root-path").map_err(usage)?;
+        root = Some(r.clone());
     }
     let mut ch = Channel::with_root(&ns, prefix.as_deref(), root.as_deref()).map_err(fail)?;
     ch.tool = true;

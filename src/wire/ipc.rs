@@ -305,15 +305,22 @@ impl Channel {
             .defaults
             .request_response
             .client_expired_connection_buffer = EXPIRED_CONNECTION_BUFFER;
-        let env_prefix = std::env::var(PREFIX_ENV).ok();
+        let env_prefix = std::env::var(PREFIX_ENV).ok().filter(|p| !p.is_empty());
+        if let Some(p) = env_prefix.as_deref() {
+            // The variable is checked as `ipc.prefix` is (the config's value already was).
+            stictiond_core::config::validate_prefix(p, PREFIX_ENV)
+                .map_err(|(key, reason)| IpcError(format!("{key}: {reason}")))?;
+        }
         if let Some(p) = env_prefix.as_deref().or(prefix) {
             config.global.prefix = FileName::new(p.as_bytes()).map_err(|e| err("prefix", e))?;
         }
         if let Some(root) = root_path {
             let bytes = root.as_os_str().as_encoded_bytes();
             let path = Path::new(bytes).map_err(|e| err("root path", e))?;
-            std::fs::create_dir_all(root)
-                .map_err(|e| IpcError(format!("root path {}: {e}", root.display())))?;
+            std::fs::create_dir_all(root).map_err(|e| {
+                let shown = stictiond_core::text::shown(&root.display().to_string(), 300);
+                IpcError(format!("root path {shown}: {e}"))
+            })?;
             config.global.set_root_path(&path);
         }
         Ok(Channel {

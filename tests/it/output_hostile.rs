@@ -355,6 +355,69 @@ fn a_ctl_argument_is_echoed_escaped_and_bounded() {
     }
 }
 
+/// `stictiond status`'s and `ctl`'s `--namespace`, `--prefix` and `--root-path` are checked as the
+/// config's `[ipc]` keys are: a bad value is a usage error (exit 2) with one readable line naming
+/// the flag, and a refused root path is not created. The `STICTIOND_IOX2_PREFIX` variable is
+/// checked as `ipc.prefix` is. Before, the flags went to iceoryx2 unchecked: a namespace with ESC
+/// or `/` or of 100 000 characters, and a relative root path (created in the working directory),
+/// were taken.
+#[test]
+fn a_target_flag_is_checked_as_its_config_key_is() {
+    let hostile = hostile_string();
+    let dir = tempfile::tempdir().unwrap();
+    let fresh = dir.path().join("never-created");
+    let relative = "stictiond-relative-root-never-created";
+    let flags: [(&str, std::ffi::OsString); 8] = [
+        ("--namespace", hostile.as_str().into()),
+        ("--namespace", "a/b".into()),
+        ("--namespace", "".into()),
+        ("--prefix", hostile.as_str().into()),
+        ("--prefix", "../x".into()),
+        ("--root-path", relative.into()),
+        (
+            "--root-path",
+            format!("{}/\u{1b}[2J", fresh.display()).into(),
+        ),
+        ("--root-path", format!("/{}", "r".repeat(200)).into()),
+    ];
+    for (flag, value) in &flags {
+        for command in [&["status"][..], &["ctl", "--loop", "1", "--disable"][..]] {
+            let mut args: Vec<&std::ffi::OsStr> = command.iter().map(|a| a.as_ref()).collect();
+            let tail: [&std::ffi::OsStr; 4] = [
+                "--timeout".as_ref(),
+                "0.2".as_ref(),
+                flag.as_ref(),
+                value.as_ref(),
+            ];
+            args.extend(tail);
+            let out = run(STICTIOND, &args);
+            let err = String::from_utf8_lossy(&out.stderr);
+            let what = format!("{command:?} {flag} {}", cut(&value.to_string_lossy()));
+            assert_eq!(out.status.code(), Some(2), "{what}: {err:?}");
+            assert_eq!(err.lines().count(), 1, "{what}: {err:?}");
+            assert!(err.contains(flag), "{what}: {err:?}");
+            assert_readable(&err, &what);
+        }
+    }
+    assert!(!fresh.exists() && !Path::new(relative).exists());
+    for bad in [hostile.as_str(), "../x", "a-b"] {
+        let out = Command::new(STICTIOND)
+            .args(["status", "--timeout", "0.2"])
+            .env("STICTIOND_IOX2_PREFIX", bad)
+            .stdin(Stdio::null())
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{}: {err:?}", cut(bad));
+        assert!(
+            err.contains("STICTIOND_IOX2_PREFIX"),
+            "{}: {err:?}",
+            cut(bad)
+        );
+        assert_readable(&err, &cut(bad));
+    }
+}
+
 /// A simulator configuration with a clear-text OPC UA password is refused (exit 78, the key named,
 /// the password not echoed), by `check-config` and by `run`: the password belongs in the file that
 /// `hil.gateway.opcua_password_file` names. Before, `check-config` printed it on stdout, and the

@@ -391,7 +391,7 @@ pub fn validate_namespace(ns: &str, key: &str) -> Result<(), Invalid> {
 }
 
 /// Checks an iceoryx2 resource prefix: 1-32 characters of `[A-Za-z0-9_]` (it starts file names).
-pub(crate) fn validate_prefix(p: &str, key: &str) -> Result<(), Invalid> {
+pub fn validate_prefix(p: &str, key: &str) -> Result<(), Invalid> {
     check(
         !p.is_empty() && p.len() <= 32 && p.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'),
         key,
