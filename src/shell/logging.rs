@@ -128,30 +128,31 @@ fn flush_counts(counts: &Counts, timeout: Duration) -> bool {
     }
 }
 
-/// Whether ESC may stay in a line (colours on a terminal; never in journald or a file).
-static KEEP_ESC: AtomicBool = AtomicBool::new(false);
-
-/// A formatted event as exactly one line: a newline, carriage return or other control character
-/// before the final newline (from a library's message that quotes an untrusted string, e.g. a
-/// certificate's common name) is written as `\n`, `\r`, `\u{..}`, so nobody can forge a log
-/// line. ESC is kept only with `keep_esc` (colours). `None`: `line` is clean as it is.
-fn one_line(line: &[u8], keep_esc: bool) -> Option<Vec<u8>> {
+/// A formatted event as exactly one line, with nothing in it that a terminal acts on: every
+/// unsafe character before the final newline ([`stictiond_core::text::is_unsafe`] except tab:
+/// control characters with ESC and C1, line separators, bidirectional-text controls), which a
+/// library's message or a field may carry from an untrusted string (a certificate's common name),
+/// is written as `\n`, `\r`, `\u{..}`, so nobody can forge a log line or drive the terminal that
+/// shows it. Bytes that are not UTF-8 become U+FFFD. `None`: `line` is clean as it is.
+fn one_line(line: &[u8]) -> Option<Vec<u8>> {
+    use stictiond_core::text::is_unsafe;
     let body = line.strip_suffix(b"\n").unwrap_or(line);
-    let bad = |b: u8| (b < 0x20 && b != b'\t' && !(keep_esc && b == 0x1b)) || b == 0x7f;
-    if !body.iter().any(|&b| bad(b)) {
+    let text = String::from_utf8_lossy(body);
+    let bad = |c: char| c != '\t' && is_unsafe(c);
+    if matches!(text, std::borrow::Cow::Borrowed(_)) && !text.chars().any(bad) {
         return None;
     }
-    let mut out = Vec::with_capacity(line.len() + 16);
-    for &b in body {
-        match b {
-            b'\n' if bad(b) => out.extend_from_slice(b"\\n"),
-            b'\r' => out.extend_from_slice(b"\\r"),
-            b if bad(b) => out.extend_from_slice(format!("\\u{{{b:x}}}").as_bytes()),
-            b => out.push(b),
+    let mut out = String::with_capacity(line.len() + 16);
+    for c in text.chars() {
+        match c {
+            '\n' => out.push_str("\\n"),
+            '\r' => out.push_str("\\r"),
+            c if bad(c) => out.extend(c.escape_unicode()),
+            c => out.push(c),
         }
     }
-    out.push(b'\n');
-    Some(out)
+    out.push('\n');
+    Some(out.into_bytes())
 }
 
 /// The `tracing` writer: each event's line goes to the queue (as one line: [`one_line`]).
@@ -160,7 +161,7 @@ pub(crate) struct QueueWriter;
 
 impl Write for QueueWriter {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        match one_line(buf, KEEP_ESC.load(Ordering::Relaxed)) {
+        match one_line(buf) {
             Some(safe) => enqueue(&safe),
             None => enqueue(buf),
         }
@@ -239,8 +240,30 @@ impl iceoryx2_log::Log for IceoryxToTracing {
 
 static IOX_LOGGER: IceoryxToTracing = IceoryxToTracing;
 
-/// Sets up `tracing` for a binary: plain text on stderr through the writer thread, no ANSI colour
-/// unless stderr is a terminal (journald gets plain text), `RUST_LOG` overriding `level`, and
+/// The event format of every binary: plain text without ANSI colours, no target, no fallback
+/// printing of write errors. No colours, on a terminal either: with them on, the formatter lets an
+/// ESC inside a field through (tracing-subscriber 0.3.23 escapes the message, not a `%` field), and
+/// [`one_line`] could not tell it from a colour code.
+fn formatter<W>(
+    writer: W,
+) -> tracing_subscriber::fmt::SubscriberBuilder<
+    tracing_subscriber::fmt::format::DefaultFields,
+    tracing_subscriber::fmt::format::Format,
+    tracing_subscriber::filter::LevelFilter,
+    W,
+>
+where
+    W: for<'w> tracing_subscriber::fmt::MakeWriter<'w> + Send + Sync + 'static,
+{
+    tracing_subscriber::fmt()
+        .with_ansi(false)
+        .with_writer(writer)
+        .with_target(false)
+        .log_internal_errors(false)
+}
+
+/// Sets up `tracing` for a binary: plain text on stderr through the writer thread (no colours:
+/// [`formatter`]), `RUST_LOG` overriding `level`, and
 /// `extra` directives (e.g. `opcua=warn`) added to `level`. Also routes iceoryx2's log messages
 /// here. Only the first call does anything.
 ///
@@ -252,7 +275,6 @@ pub fn init(level: &str, extra: Option<&str>) {
     if DONE.swap(true, Ordering::AcqRel) {
         return;
     }
-    use std::io::IsTerminal;
     use tracing_subscriber::filter::{EnvFilter, LevelFilter};
 
     let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<u8>>(QUEUE_LINES);
@@ -276,12 +298,7 @@ pub fn init(level: &str, extra: Option<&str>) {
         let _ = QUEUE.set(tx);
     }
 
-    KEEP_ESC.store(std::io::stderr().is_terminal(), Ordering::Relaxed);
-    let builder = tracing_subscriber::fmt()
-        .with_ansi(std::io::stderr().is_terminal())
-        .with_writer(QueueWriter)
-        .with_target(false)
-        .log_internal_errors(false);
+    let builder = formatter(QueueWriter);
     let from_env = std::env::var_os(EnvFilter::DEFAULT_ENV).is_some_and(|v| !v.is_empty());
     let plain = level
         .parse::<LevelFilter>()
@@ -312,9 +329,10 @@ mod tests {
 
     #[test]
     fn every_event_is_one_line() {
-        assert_eq!(one_line(b"plain line\n", false), None);
+        assert_eq!(one_line(b"plain line\tand tab\n"), None);
+        assert_eq!(one_line("Ventil ü FIC101\n".as_bytes()), None);
         let forged = b"Certificate x\n2026-01-01T00:00:00Z ERROR FORGED \x1b[31m [ab].der\n";
-        let safe = one_line(forged, false).unwrap();
+        let safe = one_line(forged).unwrap();
         let text = String::from_utf8(safe).unwrap();
         assert_eq!(text.matches('\n').count(), 1, "{text}");
         assert!(text.ends_with('\n') && !text.contains('\x1b'), "{text}");
@@ -322,9 +340,46 @@ mod tests {
             text.contains("x\\n2026") && text.contains("\\u{1b}[31m"),
             "{text}"
         );
-        // Colours on a terminal stay.
-        assert_eq!(one_line(b"\x1b[32mINFO\x1b[0m ok\n", true), None);
-        assert_eq!(one_line(b"a\rb\n", true).unwrap(), b"a\\rb\n");
+        assert_eq!(one_line(b"a\rb\n").unwrap(), b"a\\rb\n");
+        // C1 (CSI as one character), a bidi override, a line separator; bytes that are not UTF-8.
+        let text = one_line("a\u{9b}2J b\u{202e}c d\u{2028}e\n".as_bytes()).unwrap();
+        assert_eq!(
+            text,
+            br"a\u{9b}2J b\u{202e}c d\u{2028}e"
+                .iter()
+                .chain(b"\n")
+                .copied()
+                .collect::<Vec<u8>>()
+        );
+        assert_eq!(
+            one_line(b"a\xff\xc2b\n").unwrap(),
+            "a\u{fffd}\u{fffd}b\n".as_bytes()
+        );
+    }
+
+    /// An event that carries an untrusted string in its message, a `%` field and a `?` field,
+    /// formatted as the binaries format it ([`formatter`]) and made one line as the writer does:
+    /// nothing a terminal acts on is left (before, on a terminal, colours were on and the line
+    /// was passed with its ESC: the `%` field's `ESC]0;` and `ESC[2J` reached the terminal raw).
+    #[test]
+    fn an_untrusted_string_in_any_field_never_reaches_the_terminal_raw() {
+        let sink = Sink::default();
+        let got = sink.got.clone();
+        let subscriber = formatter(move || sink.clone()).finish();
+        let hostile = "CN=x\u{1b}]0;owned\u{7}\u{1b}[2J\u{9b}31m\u{202e}\nFORGED";
+        tracing::subscriber::with_default(subscriber, || {
+            tracing::warn!(subject = %hostile, debug = ?hostile, "certificate {hostile} rejected");
+        });
+        let raw = got.lock().unwrap().clone();
+        let line = one_line(&raw).unwrap_or(raw);
+        let text = String::from_utf8(line).unwrap();
+        let body = text.strip_suffix('\n').unwrap();
+        assert!(
+            !body.chars().any(stictiond_core::text::is_unsafe),
+            "raw unsafe character: {text:?}"
+        );
+        assert!(body.contains("subject=CN=x\\u{1b}]0;owned"), "{text:?}");
+        assert!(body.contains("FORGED rejected"), "{text:?}");
     }
 
     fn counts() -> &'static Counts {
