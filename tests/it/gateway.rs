@@ -1616,14 +1616,17 @@ fn modbus_budgets_close_silent_and_trickling_sockets_and_keep_slots_for_the_dcs(
     let rig = Rig::new("gwmbud");
     let dcfg = rig.daemon_config("d.toml", EVENT, &one_loop(SINUS));
     let _daemon = rig.start_daemon(&dcfg);
-    // 7 slots, the last 2 only for the DCS (127.0.0.1); 2 per address; no complete frame for 3 s
-    // or a frame incomplete 1 s after its first byte: closed.
+    // 7 slots, the last 2 only for the DCS (127.0.0.1); 2 per address; no complete frame for 6 s
+    // or a frame incomplete 1 s after its first byte: closed. (The idle limit must outlast the
+    // start of the second silent client, a Python process: with 3 s, on a loaded machine the
+    // first client's sockets were closed before it connected, and it met the per-address limit
+    // instead of the DCS's reserved slots.)
     let gcfg = gateway_config(
         &rig,
         "g.toml",
         "[modbus]\nlisten = \"@MODBUS@\"\nallow = [\"127.0.0.0/8\"]\nmax_connections = 7\n\
          max_connections_per_address = 2\ndcs = [\"127.0.0.1\"]\ndcs_reserved_connections = 2\n\
-         idle_timeout_s = 3\nframe_timeout_s = 1\n",
+         idle_timeout_s = 6\nframe_timeout_s = 1\n",
         "[[loop]]\nid = 1\n",
     );
     let gw = start_gateway(&rig, &gcfg);
@@ -1631,10 +1634,11 @@ fn modbus_budgets_close_silent_and_trickling_sockets_and_keep_slots_for_the_dcs(
     let mut dcs = Background::start(
         &rig,
         "modbus_client.py",
-        &["dcs", "--port", &p, "--seconds", "14"],
+        &["dcs", "--port", &p, "--seconds", "20"],
     );
     std::thread::sleep(Duration::from_millis(1500));
     let trickle = |source: &str, mode: &str, n: &str| -> Vec<String> {
+        let seconds = if mode == "silent" { "10" } else { "8" };
         [
             "trickle",
             "--port",
@@ -1646,7 +1650,7 @@ fn modbus_budgets_close_silent_and_trickling_sockets_and_keep_slots_for_the_dcs(
             "--source",
             source,
             "--seconds",
-            "8",
+            seconds,
         ]
         .iter()
         .map(|s| s.to_string())
@@ -1684,8 +1688,8 @@ fn modbus_budgets_close_silent_and_trickling_sockets_and_keep_slots_for_the_dcs(
     };
     // Each closed within its deadline (+ the client's 0.6 s polling and slack).
     for (what, v, deadline) in [
-        ("silent 127.0.0.2", output_json(&s2), 3.0),
-        ("silent 127.0.0.5", output_json(&s5), 3.0),
+        ("silent 127.0.0.2", output_json(&s2), 6.0),
+        ("silent 127.0.0.5", output_json(&s5), 6.0),
         ("byte trickle", output_json(&b3), 1.0),
         ("0xFFFF trickle", mbap, 1.0),
     ] {
