@@ -20,7 +20,19 @@ struct Case {
 }
 
 /// Noise seed of every case (the knocker rule was chosen on runs with seed 1, docs/auto.md).
+/// `STICTIOND_HIL_NOISE_SEED` runs the cases with another one (docs/auto.md, "The issue's noisy
+/// Choudhury loop over noise seeds"); the assertions stay the same.
 const SEED: i64 = 7;
+
+/// The noise seed in effect: `STICTIOND_HIL_NOISE_SEED` if set, else [`SEED`].
+fn noise_seed() -> i64 {
+    match std::env::var("STICTIOND_HIL_NOISE_SEED") {
+        Ok(v) => v
+            .parse()
+            .unwrap_or_else(|_| panic!("STICTIOND_HIL_NOISE_SEED must be an integer, got {v:?}")),
+        Err(_) => SEED,
+    }
+}
 
 fn f(x: f64) -> toml::Value {
     toml::Value::Float(x)
@@ -53,7 +65,11 @@ fn plant(
             ("controller", "ti", f(ti)),
             ("disturbance", "noise_std", f(noise)),
             ("disturbance", "load_step", f(load)),
-            ("disturbance", "noise_seed", toml::Value::Integer(SEED)),
+            (
+                "disturbance",
+                "noise_seed",
+                toml::Value::Integer(noise_seed()),
+            ),
         ],
     }
 }
@@ -182,6 +198,25 @@ fn last_switch_on(log: &str, id: u32) -> Option<usize> {
         .next_back()
 }
 
+/// The compensation amplitude of every trial of loop `id` that ended (switched off or kept), from
+/// the daemon log's `amplitude=` fields.
+fn trial_amplitudes(log: &str, id: u32) -> Vec<f64> {
+    log.lines()
+        .filter(|l| {
+            l.contains(&format!("loop_id={id} "))
+                && (l.contains("compensation switched off") || l.contains("compensation kept"))
+        })
+        .filter_map(|l| {
+            l.split(" amplitude=")
+                .nth(1)?
+                .split(' ')
+                .next()?
+                .parse()
+                .ok()
+        })
+        .collect()
+}
+
 /// The judge's amplitudes of column `col` of `rows[from..]` for a cycle of `period` s at h = 1 s:
 /// (cycle amplitude after the default `[loop.auto]` low-pass, raw √2·σ); the low-pass is warmed
 /// up over `rows[..from]` (`stictiond::auto_machine::amplitudes`, docs/auto.md).
@@ -267,7 +302,10 @@ fn assert_compensated(c: &Case, s: &serde_json::Value, run: &Run, log: &str) {
         c.tag
     );
     let fk: Vec<f64> = rows.iter().map(|r| r[col::FK]).collect();
-    let amp = a["params"]["amplitude"].as_f64().unwrap();
+    // Each trial's knocker moves f_k by at most its own amplitude: the largest of the run's trials.
+    let amp = trial_amplitudes(log, id)
+        .into_iter()
+        .fold(a["params"]["amplitude"].as_f64().unwrap(), f64::max);
     let max_step = fk
         .windows(2)
         .map(|w| (w[1] - w[0]).abs())
