@@ -39,6 +39,15 @@ pub fn shown(text: &str, max_chars: usize) -> String {
     out
 }
 
+/// Longest path an error message shows, characters (then `…`).
+pub const MAX_PATH_CHARS: usize = 300;
+
+/// `path` as a message shows it: unsafe characters escaped (a file name may hold a newline or
+/// ESC: it must not forge a line or reach the terminal raw), at most [`MAX_PATH_CHARS`].
+pub fn shown_path(path: &std::path::Path) -> String {
+    shown(&path.display().to_string(), MAX_PATH_CHARS)
+}
+
 /// Numbers written out in more characters than this are shown in exponent form by
 /// [`compact_numbers`] (a `u64` has at most 20 digits, so integers are never touched).
 pub const LONG_NUMBER_CHARS: usize = 24;

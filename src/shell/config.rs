@@ -10,14 +10,7 @@ use std::path::Path;
 /// far below it; anything larger is not a configuration).
 pub const MAX_CONFIG_BYTES: u64 = 16 * 1024 * 1024;
 
-/// Longest path an error message shows, characters (then `…`).
-pub const MAX_PATH_CHARS: usize = 300;
-
-/// `path` as a message shows it: unsafe characters escaped (a file name may hold a newline or
-/// ESC: it must not forge a line or reach the terminal raw), at most [`MAX_PATH_CHARS`].
-pub fn shown_path(path: &Path) -> String {
-    stictiond_core::text::shown(&path.display().to_string(), MAX_PATH_CHARS)
-}
+pub use stictiond_core::text::{shown_path, MAX_PATH_CHARS};
 
 /// Reads, parses and validates the file at `path`.
 ///

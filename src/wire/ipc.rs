@@ -318,7 +318,7 @@ impl Channel {
             let bytes = root.as_os_str().as_encoded_bytes();
             let path = Path::new(bytes).map_err(|e| err("root path", e))?;
             std::fs::create_dir_all(root).map_err(|e| {
-                let shown = stictiond_core::text::shown(&root.display().to_string(), 300);
+                let shown = stictiond_core::text::shown_path(root);
                 IpcError(format!("root path {shown}: {e}"))
             })?;
             config.global.set_root_path(&path);

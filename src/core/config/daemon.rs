@@ -398,15 +398,7 @@ impl DaemonConfig {
 /// characters, none of them a control character, a line separator or a bidirectional-text
 /// control ([`crate::text::is_unsafe`]), which would reach the operator's terminal raw.
 fn loop_name(name: &str, key: &str) -> Result<(), Invalid> {
-    let unsafe_char = name.chars().find(|&c| crate::text::is_unsafe(c));
-    check(unsafe_char.is_none(), key, || {
-        format!(
-            "must not contain control characters (it is shown in status and logs), got \"{}\" \
-             with U+{:04X}",
-            crate::text::shown(name, MAX_LOOP_NAME_CHARS),
-            unsafe_char.map_or(0, u32::from)
-        )
-    })?;
+    super::printable(name, key)?;
     check(name.chars().count() <= MAX_LOOP_NAME_CHARS, key, || {
         format!(
             "must be at most {MAX_LOOP_NAME_CHARS} characters, got {}: \"{}\"",

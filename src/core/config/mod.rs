@@ -219,10 +219,13 @@ pub fn check(ok: bool, key: &str, reason: impl FnOnce() -> String) -> Result<(),
 /// A string that is shown in logs and output (a path, an endpoint, a label) must hold no
 /// control character, line separator or bidirectional-text control ([`crate::text::is_unsafe`]).
 pub fn printable(s: &str, key: &str) -> Result<(), Invalid> {
-    check(!s.chars().any(crate::text::is_unsafe), key, || {
+    let unsafe_char = s.chars().find(|&c| crate::text::is_unsafe(c));
+    check(unsafe_char.is_none(), key, || {
         format!(
-            "must not contain control characters (it is shown in logs and output), got \"{}\"",
-            crate::text::shown(s, 64)
+            "must not contain control characters (it is shown in logs and output), got \"{}\" \
+             with U+{:04X}",
+            crate::text::shown(s, 64),
+            unsafe_char.map_or(0, u32::from)
         )
     })
 }
